@@ -1,0 +1,251 @@
+"""The ``ltodo`` command line.
+
+ltodo episode            run the main job on a local stack (started and stopped for you)
+ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
+ltodo down               stop a stack started with `ltodo up`
+ltodo status             health of every running process
+ltodo router             a Zenoh router (what `ltodo up` runs first)
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from services import launcher
+
+
+def _scale(values: list[str]) -> dict[str, int]:
+    out = {}
+    for item in values:
+        name, _, count = item.partition("=")
+        if not count.isdigit() or int(count) < 1:
+            raise SystemExit(f"ltodo: --scale expects NAME=COUNT with COUNT >= 1, got {item!r}")
+        out[name] = int(count)
+    return out
+
+
+def _stack(args: argparse.Namespace) -> launcher.Stack:
+    services = tuple(s for s in args.services.split(",") if s) if args.services else None
+    return launcher.Stack(
+        run_dir=Path(args.run_dir),
+        port=args.port,
+        services=services if services is not None else launcher.PYTHON_SERVICES,
+        scale=_scale(args.scale),
+        executor=not args.no_executor,
+    )
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from services.router import run_router
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
+    return run_router(args.listen)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir)
+    if args.detach:
+        return _up_detached(args, run_dir)
+    stack = _stack(args)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        stack.start(timeout=args.timeout)
+    except launcher.LaunchError as exc:
+        print(f"ltodo up: {exc}", file=sys.stderr)
+        return 1
+    print(launcher.format_statuses(stack.statuses()), flush=True)
+    print(
+        f"stack up on {stack.endpoint}; logs in {run_dir / 'logs'}; Ctrl-C or `ltodo down` stops it",
+        flush=True,
+    )
+    while not stop.wait(0.5):
+        pass
+    killed = stack.stop()
+    print("stack stopped" + (f" (killed: {', '.join(killed)})" if killed else ""), flush=True)
+    return 0
+
+
+def _up_detached(args: argparse.Namespace, run_dir: Path) -> int:
+    argv = [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "up",
+        "--run-dir",
+        str(run_dir),
+        "--port",
+        str(args.port),
+        "--timeout",
+        str(args.timeout),
+    ]
+    if args.services is not None:
+        argv += ["--services", args.services]
+    for item in args.scale:
+        argv += ["--scale", item]
+    if args.no_executor:
+        argv.append("--no-executor")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / launcher.STATE_FILE).unlink(missing_ok=True)
+    with open(run_dir / "supervisor.log", "ab") as log:
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    deadline = time.monotonic() + args.timeout + 15
+    while time.monotonic() < deadline:
+        state = launcher.read_state(run_dir)
+        if state and state.get("ready"):
+            stack = launcher.Stack(run_dir=run_dir, port=args.port)
+            print(launcher.format_statuses(stack.statuses()))
+            print(f"stack up on tcp/127.0.0.1:{args.port} (supervisor pid {proc.pid}); `ltodo down` stops it")
+            return 0
+        if proc.poll() is not None:
+            print(
+                f"ltodo up: supervisor exited with {proc.returncode}; see {run_dir}/supervisor.log:",
+                file=sys.stderr,
+            )
+            print((run_dir / "supervisor.log").read_text(errors="replace")[-2000:], file=sys.stderr)
+            return 1
+        time.sleep(0.1)
+    launcher.down(run_dir)
+    print("ltodo up: stack did not become ready in time", file=sys.stderr)
+    return 1
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    running, killed = launcher.down(Path(args.run_dir))
+    if not running:
+        print("no stack is running here")
+        return 0
+    print("stack stopped" + (f" (had to kill: {', '.join(killed)})" if killed else ""))
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    stack = launcher.Stack(run_dir=Path(args.run_dir), port=args.port)
+    statuses = stack.statuses(timeout=args.timeout)
+    if not statuses:
+        print(f"nothing answered on tcp/127.0.0.1:{args.port}", file=sys.stderr)
+        return 1
+    print(launcher.format_statuses(statuses))
+    return 0
+
+
+def cmd_episode(args: argparse.Namespace) -> int:
+    from ltodo_msgs import policy_pb2
+    from services.runtime.bus import BusError, ZenohBus
+
+    stack = None
+    if not launcher.port_open(args.port):
+        stack = _stack(args)
+        print(f"starting a local stack on {stack.endpoint} ...", flush=True)
+        try:
+            stack.start(timeout=args.timeout)
+        except launcher.LaunchError as exc:
+            print(f"ltodo episode: {exc}", file=sys.stderr)
+            return 1
+        print(launcher.format_statuses(stack.statuses()), flush=True)
+    bus = ZenohBus.open("client", [f"tcp/127.0.0.1:{args.port}"], [])
+    try:
+        request = policy_pb2.EpisodeRequest(task=args.task, seed=args.seed, max_actions=args.moves)
+        print(f"episode: task={args.task} seed={args.seed}", flush=True)
+        t0 = time.monotonic()
+        (status,) = bus.query(
+            "ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=args.episode_timeout
+        )
+        elapsed = time.monotonic() - t0
+    except BusError as exc:
+        print(f"ltodo episode: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        bus.close()
+        if stack is not None:
+            stack.stop()
+    outcome = policy_pb2.EpisodeOutcome.Name(status.outcome).removeprefix("EPISODE_OUTCOME_")
+    details = ", ".join(f"{kv.key}={kv.value}" for kv in status.details)
+    print(f"outcome: {outcome} after {status.actions} actions in {elapsed:.2f} s ({details})")
+    if status.error.code:
+        print(f"error: {status.error.message}", file=sys.stderr)
+    return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ltodo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    port = int(os.environ.get("LTODO_PORT", launcher.DEFAULT_PORT))
+
+    def stack_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--run-dir", default=str(launcher.default_run_dir()))
+        p.add_argument("--port", type=int, default=port, help="router port on 127.0.0.1")
+        p.add_argument(
+            "--services",
+            default=None,
+            help=f"comma-separated subset of {','.join(launcher.PYTHON_SERVICES)}",
+        )
+        p.add_argument(
+            "--scale",
+            action="append",
+            default=[],
+            metavar="NAME=COUNT",
+            help="replicas of a service, e.g. perception=2",
+        )
+        p.add_argument("--no-executor", action="store_true")
+        p.add_argument("--timeout", type=float, default=60.0, help="seconds to become ready")
+
+    p = sub.add_parser("router", help="run a Zenoh router")
+    p.add_argument("--listen", action="append", default=None)
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("up", help="start the local stack")
+    stack_args(p)
+    p.add_argument("--detach", action="store_true", help="return once everything is ready")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("down", help="stop the local stack")
+    p.add_argument("--run-dir", default=str(launcher.default_run_dir()))
+    p.set_defaults(func=cmd_down)
+
+    p = sub.add_parser("status", help="health of every process")
+    p.add_argument("--run-dir", default=str(launcher.default_run_dir()))
+    p.add_argument("--port", type=int, default=port)
+    p.add_argument("--timeout", type=float, default=1.0)
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("episode", help="run one episode (the main job)")
+    stack_args(p)
+    p.add_argument("--task", default="motion-check")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--moves", type=int, default=3)
+    p.add_argument("--episode-timeout", type=float, default=120.0)
+    p.set_defaults(func=cmd_episode)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "listen", "unset") is None:
+        args.listen = [f"tcp/127.0.0.1:{port_default()}"]
+    return args.func(args)
+
+
+def port_default() -> int:
+    return int(os.environ.get("LTODO_PORT", launcher.DEFAULT_PORT))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

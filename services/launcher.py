@@ -1,0 +1,301 @@
+"""``ltodo up`` / ``ltodo down``: the whole stack as local processes, no docker.
+
+The launcher starts a router, then the executor and every Python service as clients of it, each in
+its own session (so a terminal's Ctrl-C reaches only the launcher, which then stops the children in
+order: services and executor first, the router last). It records what it started in
+``<run dir>/stack.json`` so that ``ltodo down`` from another terminal stops the same processes, and it
+escalates to SIGKILL on anything that ignores SIGTERM, so nothing is left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ltodo_msgs import health_pb2
+
+REPO = Path(__file__).resolve().parents[1]
+PYTHON_SERVICES = ("simulator", "perception", "topology", "policy", "recorder")
+DEFAULT_PORT = 7447
+STATE_FILE = "stack.json"
+
+
+class LaunchError(RuntimeError):
+    """The stack could not be started or stopped as asked."""
+
+
+def default_run_dir() -> Path:
+    """Where state and logs go: ``$LTODO_RUN_DIR`` or ``.ltodo/run`` in the working directory."""
+    return Path(os.environ.get("LTODO_RUN_DIR", Path.cwd() / ".ltodo" / "run"))
+
+
+def executor_binary() -> Path:
+    """The built ``executor-rs`` binary (``scripts/setup.sh`` builds it)."""
+    candidates = []
+    if os.environ.get("LTODO_EXECUTOR_BIN"):
+        candidates.append(Path(os.environ["LTODO_EXECUTOR_BIN"]))
+    target = os.environ.get("CARGO_TARGET_DIR")
+    if target:
+        candidates.append(Path(target) / "release" / "executor-rs")
+    candidates.append(Path.home() / ".cache" / "ltodo" / "cargo-target" / "release" / "executor-rs")
+    candidates.append(REPO / "executor-rs" / "target" / "release" / "executor-rs")
+    for path in candidates:
+        if path.is_file() and os.access(path, os.X_OK):
+            return path
+    raise LaunchError(
+        "executor-rs binary not found (looked in "
+        + ", ".join(str(c) for c in candidates)
+        + "); build it with `bash scripts/setup.sh` or set LTODO_EXECUTOR_BIN"
+    )
+
+
+def port_open(port: int, host: str = "127.0.0.1") -> bool:
+    """True when something accepts TCP connections on ``host:port``."""
+    with socket.socket() as sock:
+        sock.settimeout(0.2)
+        return sock.connect_ex((host, port)) == 0
+
+
+def free_port() -> int:
+    """A TCP port that was free a moment ago (for tests and parallel stacks)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def pid_alive(pid: int) -> bool:
+    """True when ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@dataclass
+class Child:
+    """One process of the stack."""
+
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+
+    @property
+    def pid(self) -> int:
+        assert self.proc is not None
+        return self.proc.pid
+
+
+@dataclass
+class Stack:
+    """The processes of one local deployment and how to start, watch and stop them."""
+
+    run_dir: Path
+    port: int = DEFAULT_PORT
+    services: tuple[str, ...] = PYTHON_SERVICES
+    scale: dict[str, int] = field(default_factory=dict)
+    executor: bool = True
+    children: list[Child] = field(default_factory=list)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def plan(self) -> list[Child]:
+        """Router first, then the executor and the services (with their replicas)."""
+        py = [sys.executable, "-m"]
+        out = [Child("router", [*py, "services.cli", "router", "--listen", self.endpoint])]
+        common = ["--connect", self.endpoint]
+        if self.executor:
+            out.append(
+                Child(
+                    "executor-1",
+                    [str(executor_binary()), "run", *common, "--instance", "executor-1"],
+                )
+            )
+        for name in self.services:
+            if name not in PYTHON_SERVICES:
+                raise LaunchError(f"unknown service {name!r}; known: {', '.join(PYTHON_SERVICES)}")
+            for i in range(1, self.scale.get(name, 1) + 1):
+                argv = [*py, f"services.{name}", *common, "--instance", f"{name}-{i}"]
+                if name == "recorder":
+                    argv += ["--out-dir", str(self.run_dir / "recordings")]
+                out.append(Child(f"{name}-{i}", argv))
+        return out
+
+    def _spawn(self, child: Child) -> None:
+        logs = self.run_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        with open(logs / f"{child.name}.log", "ab") as log:
+            child.proc = subprocess.Popen(
+                child.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                cwd=REPO,
+            )
+        self.children.append(child)
+
+    def start(self, timeout: float = 30.0) -> None:
+        """Start everything and wait for every process to report READY (or raise)."""
+        if port_open(self.port):
+            raise LaunchError(f"port {self.port} is in use: is a stack already up? (`ltodo down`)")
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        planned = self.plan()
+        try:
+            self._spawn(planned[0])
+            deadline = time.monotonic() + timeout
+            while not port_open(self.port):
+                self._check_alive()
+                if time.monotonic() > deadline:
+                    raise LaunchError(f"router did not listen on {self.endpoint} in {timeout} s")
+                time.sleep(0.05)
+            for child in planned[1:]:
+                self._spawn(child)
+            self.write_state(ready=False)
+            self.wait_ready(deadline - time.monotonic())
+            self.write_state(ready=True)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _check_alive(self) -> None:
+        for child in self.children:
+            assert child.proc is not None
+            code = child.proc.poll()
+            if code is not None:
+                log = self.run_dir / "logs" / f"{child.name}.log"
+                tail = log.read_text(errors="replace").splitlines()[-8:] if log.exists() else []
+                raise LaunchError(f"{child.name} exited with code {code}:\n  " + "\n  ".join(tail))
+
+    def expected(self) -> set[str]:
+        """Instance names that must report READY."""
+        return {c.name for c in self.children if c.name != "router"}
+
+    def statuses(self, timeout: float = 1.0) -> list[health_pb2.ServiceStatus]:
+        """Query every status queryable once."""
+        from services.runtime.bus import BusError, ZenohBus
+
+        bus = ZenohBus.open("client", [self.endpoint], [])
+        try:
+            return bus.query(
+                "ltodo/status/**", None, health_pb2.ServiceStatus, timeout=timeout, all_replies=True
+            )
+        except BusError:
+            return []
+        finally:
+            bus.close()
+
+    def wait_ready(self, timeout: float) -> list[health_pb2.ServiceStatus]:
+        """Poll health until every expected instance is READY."""
+        deadline = time.monotonic() + max(timeout, 1.0)
+        while True:
+            self._check_alive()
+            found = self.statuses()
+            ready = {s.instance for s in found if s.state == health_pb2.SERVICE_STATE_READY}
+            if self.expected() <= ready:
+                return found
+            if time.monotonic() > deadline:
+                missing = ", ".join(sorted(self.expected() - ready))
+                raise LaunchError(f"not ready after {timeout:.0f} s: {missing}")
+            time.sleep(0.2)
+
+    def write_state(self, ready: bool) -> None:
+        state = {
+            "supervisor_pid": os.getpid(),
+            "port": self.port,
+            "ready": ready,
+            "processes": [{"name": c.name, "pid": c.pid} for c in self.children],
+        }
+        tmp = self.run_dir / (STATE_FILE + ".tmp")
+        tmp.write_text(json.dumps(state, indent=2))
+        tmp.replace(self.run_dir / STATE_FILE)
+
+    def stop(self, timeout: float = 10.0) -> list[str]:
+        """Stop services and executor, then the router; return names that needed SIGKILL."""
+        killed: list[str] = []
+        rest = [c for c in self.children if c.name != "router"]
+        router = [c for c in self.children if c.name == "router"]
+        for group in (rest, router):
+            killed += terminate([(c.name, c.pid) for c in group], timeout)
+            for c in group:
+                if c.proc is not None:
+                    c.proc.wait()
+        self.children.clear()
+        (self.run_dir / STATE_FILE).unlink(missing_ok=True)
+        return killed
+
+
+def terminate(procs: list[tuple[str, int]], timeout: float) -> list[str]:
+    """SIGTERM each process group, wait, SIGKILL what is left; return the names killed."""
+    for _name, pid in procs:
+        _signal_group(pid, signal.SIGTERM)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(pid_alive(pid) for _, pid in procs):
+        time.sleep(0.05)
+    killed = []
+    for name, pid in procs:
+        if pid_alive(pid):
+            _signal_group(pid, signal.SIGKILL)
+            killed.append(name)
+    return killed
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, sig)
+
+
+def read_state(run_dir: Path) -> dict | None:
+    """The state file of a running stack, or None."""
+    path = run_dir / STATE_FILE
+    if not path.exists():
+        return None
+    return json.loads(path.read_text())
+
+
+def down(run_dir: Path, timeout: float = 20.0) -> tuple[bool, list[str]]:
+    """Stop the stack recorded in ``run_dir``; returns (was running, names left that were killed)."""
+    state = read_state(run_dir)
+    if state is None:
+        return False, []
+    supervisor = state["supervisor_pid"]
+    if supervisor != os.getpid() and pid_alive(supervisor):
+        os.kill(supervisor, signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        while pid_alive(supervisor) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    leftovers = [(p["name"], p["pid"]) for p in state["processes"] if pid_alive(p["pid"])]
+    if pid_alive(supervisor):
+        leftovers.append(("supervisor", supervisor))
+    killed = terminate(leftovers, 5.0) if leftovers else []
+    (run_dir / STATE_FILE).unlink(missing_ok=True)
+    return True, killed
+
+
+def format_statuses(statuses: list[health_pb2.ServiceStatus]) -> str:
+    """A table of instance, state, pid, uptime and capabilities."""
+    rows = [("INSTANCE", "STATE", "PID", "UPTIME", "CAPABILITIES")]
+    for s in sorted(statuses, key=lambda s: s.instance):
+        state = health_pb2.ServiceState.Name(s.state).removeprefix("SERVICE_STATE_")
+        rows.append((s.instance, state, str(s.pid), f"{s.uptime:.1f}s", ",".join(s.capabilities) or "-"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows)

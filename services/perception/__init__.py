@@ -1,0 +1,1 @@
+"""Perception service: traces cables in camera images (analytic and learned tracers)."""

@@ -1,0 +1,1 @@
+"""Policy service: runs episodes (untangling, inspection, tasks from demonstrations)."""

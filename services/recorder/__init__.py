@@ -1,0 +1,1 @@
+"""Recorder service: writes every published message to an MCAP file with its protobuf schema."""

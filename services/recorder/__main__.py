@@ -1,0 +1,6 @@
+"""``python -m services.recorder``."""
+
+from services.recorder.service import main
+
+if __name__ == "__main__":
+    raise SystemExit(main())

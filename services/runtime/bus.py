@@ -1,0 +1,384 @@
+"""The message bus seen by services: typed publish/subscribe/query over Zenoh, or in memory.
+
+Services never touch zenoh directly. They get a :class:`Bus` whose methods take and return protobuf
+messages, so the same service logic runs on :class:`ZenohBus` (a real session) and on
+:class:`FakeBus` (synchronous, in-process) in unit tests. Every payload is encoded to bytes on both
+buses, so codecs are exercised either way.
+
+Handlers run on worker threads owned by the bus, one per declaration, never on Zenoh's network
+threads (blocking those stalls the whole session). One thread per declaration keeps a slow query
+handler from delaying samples that it may itself be waiting for.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from google.protobuf.message import DecodeError, Message
+
+from services.runtime.keyexpr import intersects
+
+log = logging.getLogger(__name__)
+
+QueryHandler = Callable[[Message], Message]
+Callback = Callable[[Message, str], None]
+
+
+class BusError(RuntimeError):
+    """A query got no usable reply (timeout, error reply, undecodable reply)."""
+
+
+class MalformedMessage(ValueError):
+    """A payload did not decode as the expected message type."""
+
+
+def decode(msg_type: type[Message], payload: bytes) -> Message:
+    """Parse ``payload`` as ``msg_type`` or raise :class:`MalformedMessage` with the type's name."""
+    msg = msg_type()
+    try:
+        msg.ParseFromString(payload)
+    except DecodeError as exc:
+        raise MalformedMessage(f"payload is not a valid {msg.DESCRIPTOR.full_name}: {exc}") from None
+    return msg
+
+
+def encoding_of(msg_type: type[Message]) -> str:
+    """Zenoh encoding string naming the schema, e.g. ``application/protobuf;ltodo_msgs.Image``."""
+    return f"application/protobuf;{msg_type.DESCRIPTOR.full_name}"
+
+
+class Publisher(ABC):
+    """A declared publisher of one message type on one key."""
+
+    @abstractmethod
+    def put(self, msg: Message) -> None:
+        """Publish one message."""
+
+
+class Bus(ABC):
+    """Typed bus operations. Declarations live until :meth:`close`."""
+
+    @abstractmethod
+    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
+        """Declare a publisher."""
+
+    @abstractmethod
+    def subscribe(self, key: str, msg_type: type[Message], callback: Callback) -> None:
+        """Call ``callback(msg, key)`` on the bus worker for every sample on ``key``.
+
+        Undecodable samples are logged and dropped."""
+
+    @abstractmethod
+    def queryable(
+        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+    ) -> None:
+        """Answer queries on ``key`` with ``handler(request)``.
+
+        An undecodable request gets an error reply naming the expected type; the handler is not
+        called. An exception in the handler becomes an error reply too."""
+
+    @abstractmethod
+    def query(
+        self,
+        key: str,
+        request: Message | None,
+        reply_type: type[Message],
+        timeout: float = 5.0,
+        all_replies: bool = False,
+    ) -> list[Message]:
+        """Send a query; return decoded replies (one, unless ``all_replies``).
+
+        Raises :class:`BusError` when no reply arrives in ``timeout`` seconds or a reply is an
+        error."""
+
+    @abstractmethod
+    def liveliness_token(self, key: str) -> None:
+        """Declare a liveliness token held until :meth:`close`."""
+
+    @abstractmethod
+    def alive(self, key: str, timeout: float = 2.0) -> list[str]:
+        """Keys of the liveliness tokens currently matching ``key``."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Undeclare everything and release the connection. Idempotent."""
+
+
+class _Worker:
+    """One thread that runs handlers in arrival order, so network threads never block."""
+
+    def __init__(self, name: str) -> None:
+        self._queue: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Callable[[], None]) -> None:
+        self._queue.put(job)
+
+    def _loop(self) -> None:
+        while (job := self._queue.get()) is not None:
+            try:
+                job()
+            except Exception:  # a handler bug must not kill the worker
+                log.exception("bus handler failed")
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout)
+
+
+def zenoh_config(mode: str, connect: list[str], listen: list[str]) -> Any:
+    """A zenoh Config for our deployments: explicit endpoints, multicast scouting off."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class ZenohBus(Bus):
+    """The bus over a real Zenoh session."""
+
+    def __init__(self, session: Any) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.session = session
+        self._declared: list[Any] = []
+        self._workers: list[_Worker] = []
+        self._closed = False
+        self._lock = threading.Lock()
+
+    @classmethod
+    def open(cls, mode: str, connect: list[str], listen: list[str]) -> ZenohBus:
+        """Open a session (client of a router by default)."""
+        import zenoh
+
+        return cls(zenoh.open(zenoh_config(mode, connect, listen)))
+
+    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
+        pub = self.session.declare_publisher(key, encoding=encoding_of(msg_type))
+        self._declared.append(pub)
+
+        class _Pub(Publisher):
+            def put(self, msg: Message) -> None:
+                pub.put(msg.SerializeToString())
+
+        return _Pub()
+
+    def _new_worker(self, key: str) -> _Worker:
+        worker = _Worker(f"bus:{key}")
+        self._workers.append(worker)
+        return worker
+
+    def subscribe(self, key: str, msg_type: type[Message], callback: Callback) -> None:
+        worker = self._new_worker(key)
+
+        def on_sample(sample: Any) -> None:
+            payload = sample.payload.to_bytes()
+            sample_key = str(sample.key_expr)
+
+            def job() -> None:
+                try:
+                    msg = decode(msg_type, payload)
+                except MalformedMessage as exc:
+                    log.warning("dropped sample on %s: %s", sample_key, exc)
+                    return
+                callback(msg, sample_key)
+
+            worker.submit(job)
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def queryable(
+        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+    ) -> None:
+        encoding = encoding_of(reply_type)
+        worker = self._new_worker(key)
+
+        def on_query(query: Any) -> None:
+            def job() -> None:
+                try:
+                    payload = query.payload.to_bytes() if query.payload is not None else b""
+                    try:
+                        request = decode(req_type, payload)
+                    except MalformedMessage as exc:
+                        query.reply_err(str(exc))
+                        return
+                    try:
+                        reply = handler(request)
+                    except Exception as exc:
+                        log.exception("handler of %s failed", key)
+                        query.reply_err(f"{type(exc).__name__}: {exc}")
+                        return
+                    query.reply(query.key_expr, reply.SerializeToString(), encoding=encoding)
+                finally:
+                    query.drop()  # finalise now: Python finalisers are not prompt
+
+            worker.submit(job)
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def query(
+        self,
+        key: str,
+        request: Message | None,
+        reply_type: type[Message],
+        timeout: float = 5.0,
+        all_replies: bool = False,
+    ) -> list[Message]:
+        zenoh = self._zenoh
+        kwargs: dict[str, Any] = {"timeout": timeout}
+        if request is not None:
+            kwargs["payload"] = request.SerializeToString()
+            kwargs["encoding"] = encoding_of(type(request))
+        if all_replies:
+            kwargs["target"] = zenoh.QueryTarget.ALL
+            kwargs["consolidation"] = zenoh.ConsolidationMode.NONE
+        replies = []
+        for reply in self.session.get(key, **kwargs):
+            if reply.ok is None:
+                raise BusError(f"error reply on {key}: {reply.err.payload.to_bytes().decode()}")
+            try:
+                replies.append(decode(reply_type, reply.ok.payload.to_bytes()))
+            except MalformedMessage as exc:
+                raise BusError(f"reply on {key}: {exc}") from None
+            if not all_replies:
+                break
+        if not replies:
+            raise BusError(f"no reply on {key} within {timeout} s")
+        return replies
+
+    def liveliness_token(self, key: str) -> None:
+        self._declared.append(self.session.liveliness().declare_token(key))
+
+    def alive(self, key: str, timeout: float = 2.0) -> list[str]:
+        return sorted(
+            str(r.ok.key_expr)
+            for r in self.session.liveliness().get(key, timeout=timeout)
+            if r.ok is not None
+        )
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        for decl in reversed(self._declared):
+            try:
+                decl.undeclare()
+            except Exception:  # already gone with a dead session: nothing left to release
+                log.debug("undeclare failed", exc_info=True)
+        self._declared.clear()
+        for worker in self._workers:
+            worker.stop()
+        self.session.close()
+
+
+@dataclass
+class FakeBus(Bus):
+    """In-memory bus for unit tests: synchronous delivery, real encoding, key-expression matching.
+
+    Several services may share one FakeBus to test their interplay without a network."""
+
+    subscribers: list[tuple[str, type[Message], Callback]] = field(default_factory=list)
+    queryables: list[tuple[str, type[Message], QueryHandler]] = field(default_factory=list)
+    tokens: list[str] = field(default_factory=list)
+    published: list[tuple[str, bytes]] = field(default_factory=list)
+    closed: bool = False
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise BusError("bus is closed")
+
+    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
+        bus = self
+
+        class _Pub(Publisher):
+            def put(self, msg: Message) -> None:
+                if not isinstance(msg, msg_type):
+                    raise TypeError(f"{key} carries {msg_type.__name__}, not {type(msg).__name__}")
+                bus.deliver(key, msg.SerializeToString())
+
+        return _Pub()
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Route raw bytes to matching subscribers (tests use this to inject malformed data)."""
+        self._check_open()
+        self.published.append((key, payload))
+        for pattern, msg_type, callback in list(self.subscribers):
+            if intersects(pattern, key):
+                try:
+                    msg = decode(msg_type, payload)
+                except MalformedMessage as exc:
+                    log.warning("dropped sample on %s: %s", key, exc)
+                    continue
+                callback(msg, key)
+
+    def subscribe(self, key: str, msg_type: type[Message], callback: Callback) -> None:
+        self._check_open()
+        self.subscribers.append((key, msg_type, callback))
+
+    def queryable(
+        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+    ) -> None:
+        self._check_open()
+
+        def raw(payload: bytes) -> bytes:
+            request = decode(req_type, payload)
+            reply = handler(request)
+            if not isinstance(reply, reply_type):
+                raise TypeError(f"{key} replies {reply_type.__name__}, not {type(reply).__name__}")
+            return reply.SerializeToString()
+
+        self.queryables.append((key, req_type, raw))  # type: ignore[arg-type]
+
+    def query_raw(self, key: str, payload: bytes) -> list[bytes]:
+        """Query with raw bytes; errors become :class:`BusError` like an error reply would."""
+        self._check_open()
+        out = []
+        for pattern, _req, raw in list(self.queryables):
+            if intersects(pattern, key):
+                try:
+                    out.append(raw(payload))  # type: ignore[arg-type]
+                except Exception as exc:
+                    raise BusError(f"error reply on {key}: {exc}") from None
+        return out
+
+    def query(
+        self,
+        key: str,
+        request: Message | None,
+        reply_type: type[Message],
+        timeout: float = 5.0,
+        all_replies: bool = False,
+    ) -> list[Message]:
+        payload = request.SerializeToString() if request is not None else b""
+        replies = [decode(reply_type, b) for b in self.query_raw(key, payload)]
+        if not replies:
+            raise BusError(f"no reply on {key}")
+        return replies if all_replies else replies[:1]
+
+    def liveliness_token(self, key: str) -> None:
+        self._check_open()
+        self.tokens.append(key)
+
+    def alive(self, key: str, timeout: float = 2.0) -> list[str]:
+        return sorted(t for t in self.tokens if intersects(key, t))
+
+    def close(self) -> None:
+        self.closed = True
+        self.subscribers.clear()
+        self.queryables.clear()
+        self.tokens.clear()

@@ -1,0 +1,185 @@
+"""What every service process shares: config, registry check, session, liveliness, health, shutdown.
+
+A service is a :class:`Service` subclass: a name, a config dataclass, the keys it declares and a
+:meth:`Service.run` that wires handlers through a :class:`ServiceContext`. :func:`main` is the
+process entry point; :func:`start` builds the same context on any bus, which is how unit tests
+drive a service on :class:`~services.runtime.bus.FakeBus`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import ClassVar
+
+from google.protobuf.message import Message
+
+from ltodo_msgs import common_pb2, health_pb2, message_class
+from services.runtime.bus import Bus, Publisher, QueryHandler, ZenohBus
+from services.runtime.config import ConfigError, RuntimeConfig, load_config
+from services.runtime.logs import setup_logging
+from services.runtime.registry import Declaration, Registry, RegistryError
+
+VERSION = "0.1.0"
+STATUS_KEY = "ltodo/status/{service}/{instance}"
+ALIVE_KEY = "ltodo/alive/{service}/{instance}"
+
+EXIT_CONFIG = 2
+EXIT_REGISTRY = 3
+
+log = logging.getLogger(__name__)
+
+BASE_DECLARATIONS = [
+    Declaration(ALIVE_KEY, "liveliness"),
+    Declaration(
+        STATUS_KEY,
+        "queryable",
+        request="ltodo_msgs.StatusRequest",
+        reply="ltodo_msgs.ServiceStatus",
+    ),
+]
+
+
+class ServiceContext:
+    """The handle a service uses: typed bus access limited to its declared keys, and its health."""
+
+    def __init__(
+        self, service: Service, cfg: RuntimeConfig, bus: Bus, registry: Registry, instance: str
+    ) -> None:
+        self.service = service
+        self.cfg = cfg
+        self.bus = bus
+        self.registry = registry
+        self.instance = instance
+        self.started = time.monotonic()
+        self.state = health_pb2.SERVICE_STATE_STARTING
+        self.details: dict[str, str] = {}
+        self._declared = {d.key: d for d in [*BASE_DECLARATIONS, *service.declarations]}
+
+    def _declaration(self, key: str, kinds: set[str]) -> Declaration:
+        decl = self._declared.get(key)
+        if decl is None or decl.kind not in kinds:
+            raise RegistryError(f"{self.service.name} did not declare {key!r} as {'/'.join(sorted(kinds))}")
+        return decl
+
+    def publisher(self, key: str) -> Publisher:
+        """A publisher on a declared key, typed by the registry."""
+        self._declaration(key, {"publisher"})
+        return self.bus.publisher(key, message_class(self.registry.entry(key).message))
+
+    def subscribe(self, key: str, callback) -> None:
+        """Subscribe to a declared key, typed by the registry."""
+        self._declaration(key, {"subscriber"})
+        self.bus.subscribe(key, message_class(self.registry.entry(key).message), callback)
+
+    def queryable(self, key: str, handler: QueryHandler, concrete_key: str | None = None) -> None:
+        """Serve a declared queryable key."""
+        self._declaration(key, {"queryable"})
+        entry = self.registry.entry(key)
+        self.bus.queryable(
+            concrete_key or key,
+            message_class(entry.request),
+            message_class(entry.reply),
+            handler,
+        )
+
+    def query(self, key: str, request: Message, timeout: float = 5.0) -> Message:
+        """Query a declared key and return the first reply."""
+        self._declaration(key, {"querier"})
+        entry = self.registry.entry(key)
+        return self.bus.query(key, request, message_class(entry.reply), timeout=timeout)[0]
+
+    def status(self, _request: Message | None = None) -> health_pb2.ServiceStatus:
+        """This process's health, as answered on its status key."""
+        return health_pb2.ServiceStatus(
+            service=self.service.name,
+            instance=self.instance,
+            state=self.state,
+            version=VERSION,
+            uptime=time.monotonic() - self.started,
+            pid=os.getpid(),
+            capabilities=list(self.service.capabilities),
+            details=[common_pb2.KeyValue(key=k, value=v) for k, v in sorted(self.details.items())],
+            registry_digest=self.registry.digest,
+        )
+
+
+class Service(ABC):
+    """Base of every Python service. Subclasses set the class attributes and implement ``run``."""
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[RuntimeConfig]] = RuntimeConfig
+    declarations: ClassVar[list[Declaration]] = []
+    capabilities: ClassVar[list[str]] = []
+
+    @abstractmethod
+    def run(self, ctx: ServiceContext) -> None:
+        """Declare handlers on ``ctx``. Must return promptly; work happens in the handlers."""
+
+    def stop(self) -> None:  # noqa: B027  (optional hook)
+        """Release resources the service owns itself; called once, before the bus closes."""
+
+
+def start(service: Service, cfg: RuntimeConfig, bus: Bus, registry: Registry) -> ServiceContext:
+    """Check the registry, declare liveliness and status, run the service; return its context.
+
+    Raises :class:`RegistryError` before declaring anything when the service disagrees with the
+    registry."""
+    registry.check(service.name, [*BASE_DECLARATIONS, *service.declarations])
+    instance = cfg.instance or f"{service.name}-{os.getpid()}"
+    ctx = ServiceContext(service, cfg, bus, registry, instance)
+    fill = {"service": service.name, "instance": instance}
+    ctx.queryable(STATUS_KEY, ctx.status, concrete_key=STATUS_KEY.format(**fill))
+    service.run(ctx)
+    ctx.state = health_pb2.SERVICE_STATE_READY
+    bus.liveliness_token(ALIVE_KEY.format(**fill))
+    return ctx
+
+
+def main(service_class: type[Service], argv: Sequence[str] | None = None) -> int:
+    """Process entry point: returns the exit code (0 after a clean SIGINT/SIGTERM shutdown)."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        cfg = load_config(service_class.config_class, argv, prog=f"ltodo-{service_class.name}")
+    except ConfigError as exc:
+        print(f"ltodo-{service_class.name}: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    instance = cfg.instance or f"{service_class.name}-{os.getpid()}"
+    cfg.instance = instance
+    setup_logging(service_class.name, instance, cfg.log_level, cfg.log_format)
+    log.info("resolved config", extra={"config": cfg.as_dict()})
+    try:
+        registry = Registry.load(cfg.registry or None)
+        registry.check(service_class.name, [*BASE_DECLARATIONS, *service_class.declarations])
+    except RegistryError as exc:
+        log.error("refusing to start: %s", exc)
+        return EXIT_REGISTRY
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame) -> None:
+        log.info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    service = service_class()
+    bus = ZenohBus.open(cfg.mode, cfg.connect, cfg.listen)
+    try:
+        ctx = start(service, cfg, bus, registry)
+        log.info("ready", extra={"capabilities": service.capabilities})
+        while not stop.wait(0.5):
+            pass
+        ctx.state = health_pb2.SERVICE_STATE_STOPPING
+        service.stop()
+    finally:
+        bus.close()
+    log.info("stopped")
+    return 0

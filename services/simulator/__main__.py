@@ -1,0 +1,6 @@
+"""``python -m services.simulator``."""
+
+from services.simulator.service import main
+
+if __name__ == "__main__":
+    raise SystemExit(main())

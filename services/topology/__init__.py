@@ -1,0 +1,1 @@
+"""Topology service: crossings, over/under classification, knot detection and grasp points."""
