@@ -182,6 +182,15 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
 
 
+BENCHMARKS = {"roundtrip": "benchmarks.roundtrip"}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import importlib
+
+    return importlib.import_module(BENCHMARKS[args.name]).main(args.rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ltodo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -233,6 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--moves", type=int, default=3)
     p.add_argument("--episode-timeout", type=float, default=120.0)
     p.set_defaults(func=cmd_episode)
+
+    p = sub.add_parser("bench", help="run a benchmark")
+    p.add_argument("name", choices=sorted(BENCHMARKS))
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

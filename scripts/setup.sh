@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Set up everything the project needs on a fresh machine, and reuse what is already there:
+# a virtualenv in .venv (pip's cache makes reinstalling cheap), the generated Python bindings, and a
+# release build of executor-rs in $CARGO_TARGET_DIR (default ~/.cache/ltodo/cargo-target, outside
+# the clone, so clean clones on one machine share one build).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need() { command -v "$1" >/dev/null 2>&1 || { echo "setup: '$1' not found: $2" >&2; exit 1; }; }
+PY=${PYTHON:-python3}
+need "$PY" "install CPython >= 3.11"
+need cargo "install Rust (rustup) to build executor-rs"
+need c++ "install a C++ compiler (Debian: build-essential); the ruckig crate compiles C++"
+
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv"
+  "$PY" -m venv .venv
+fi
+echo "setup: installing Python packages (editable, with dev extras)"
+.venv/bin/python -m pip install --disable-pip-version-check -q -e ".[dev]"
+.venv/bin/python -m ltodo_msgs
+
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
+echo "setup: building executor-rs (release) in $CARGO_TARGET_DIR"
+cargo build --release --locked --manifest-path executor-rs/Cargo.toml
+echo "setup: done (executor: $CARGO_TARGET_DIR/release/executor-rs)"
