@@ -46,7 +46,7 @@ class RuntimeConfig:
     )
     listen: list[str] = setting([], "Zenoh endpoints to listen on (empty: none)")
     mode: str = setting("client", "Zenoh mode: client (of a router, the default), peer or router")
-    instance: str = setting("", "unique instance name (default: <service>-<pid>)")
+    instance: str = setting("", "unique instance name (default: <service>-<host>-<pid>)")
     registry: str = setting("", "path of the key registry (default: proto/registry.json)")
     log_level: str = setting("info", "debug, info, warning or error")
     log_format: str = setting("json", "json (one object per line) or text")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -44,6 +45,11 @@ BASE_DECLARATIONS = [
         reply="ltodo_msgs.ServiceStatus",
     ),
 ]
+
+
+def default_instance(service: str) -> str:
+    """``<service>-<host>-<pid>``: unique across containers too, where every pid is 1."""
+    return f"{service}-{socket.gethostname()}-{os.getpid()}"
 
 
 class ServiceContext:
@@ -132,7 +138,7 @@ def start(service: Service, cfg: RuntimeConfig, bus: Bus, registry: Registry) ->
     Raises :class:`RegistryError` before declaring anything when the service disagrees with the
     registry."""
     registry.check(service.name, [*BASE_DECLARATIONS, *service.declarations])
-    instance = cfg.instance or f"{service.name}-{os.getpid()}"
+    instance = cfg.instance or default_instance(service.name)
     ctx = ServiceContext(service, cfg, bus, registry, instance)
     fill = {"service": service.name, "instance": instance}
     ctx.queryable(STATUS_KEY, ctx.status, concrete_key=STATUS_KEY.format(**fill))
@@ -150,7 +156,7 @@ def main(service_class: type[Service], argv: Sequence[str] | None = None) -> int
     except ConfigError as exc:
         print(f"ltodo-{service_class.name}: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    instance = cfg.instance or f"{service_class.name}-{os.getpid()}"
+    instance = cfg.instance or default_instance(service_class.name)
     cfg.instance = instance
     setup_logging(service_class.name, instance, cfg.log_level, cfg.log_format)
     log.info("resolved config", extra={"config": cfg.as_dict()})
