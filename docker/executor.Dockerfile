@@ -5,7 +5,8 @@ FROM ${BUILD_IMAGE} AS build
 WORKDIR /src
 COPY proto ./proto
 COPY executor-rs ./executor-rs
-RUN cargo build --release --locked --manifest-path executor-rs/Cargo.toml
+WORKDIR /src/executor-rs
+RUN cargo build --release --locked
 FROM ${BASE_IMAGE}
 COPY --from=build /src/executor-rs/target/release/executor-rs /usr/local/bin/executor-rs
 ENV LTODO_CONNECT=tcp/router:7447

@@ -22,5 +22,7 @@ echo "setup: installing Python packages (editable, with dev extras)"
 
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
 echo "setup: building executor-rs (release) in $CARGO_TARGET_DIR"
-cargo build --release --locked --manifest-path executor-rs/Cargo.toml
+# Cargo runs inside executor-rs/ so that its .cargo/config.toml (the C++ <format> shim ruckig needs
+# on GCC 12) applies.
+(cd executor-rs && cargo build --release --locked)
 echo "setup: done (executor: $CARGO_TARGET_DIR/release/executor-rs)"

@@ -6,6 +6,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
 echo "test: cargo test (executor-rs)"
-cargo test --release --locked --manifest-path executor-rs/Cargo.toml
+(cd executor-rs && cargo test --release --locked)
 echo "test: pytest"
 .venv/bin/python -m pytest "$@"

@@ -77,7 +77,7 @@ def test_durations_match_python_ruckig_within_1ms(tmp_path, executor_bin):
     ("mutate", "needle"),
     [
         (lambda r: r["start"]["position"].__setitem__(0, float("nan")), "start.position"),
-        (lambda r: r["target"]["position"].pop(), "length"),
+        (lambda r: r["target"]["position"].pop(), "target.position: has 2 entries"),
         (lambda r: r["limits"]["jerk"].__setitem__(2, 0.0), "limits.jerk"),
         (lambda r: r.pop("target"), "target"),
     ],
@@ -90,7 +90,7 @@ def test_plan_rejects_bad_requests(tmp_path, executor_bin, mutate, needle):
     }
     mutate(request)
     path = tmp_path / "req.json"
-    path.write_text(json.dumps(request).replace("NaN", "NaN"))
+    path.write_text(json.dumps(request))  # NaN is written as the bare token NaN
     out = subprocess.run([str(executor_bin), "plan", "--request", str(path)], capture_output=True, timeout=30)
     assert out.returncode == 2
     assert out.stdout == b""

@@ -1,0 +1,229 @@
+//! Command-line interface: `executor-rs run | plan | codec`.
+//!
+//! Exit codes: 0 success; 1 runtime failure (e.g. no Zenoh router reachable); 2 bad input or
+//! usage (bad flags, a bad plan request, an unknown vector type); 3 the key registry does not
+//! match the executor's declarations (the node refuses to start).
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::{LogFormat, NodeConfig, Overrides};
+use crate::{codec, node, plan_json, planner, registry};
+
+/// Exit code for bad input or usage.
+pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a registry mismatch.
+pub const EXIT_REGISTRY: u8 = 3;
+/// Exit code for other runtime failures.
+pub const EXIT_FAILURE: u8 = 1;
+
+/// Motion executor of the LTODO cable-untangling system (ABB YuMi).
+#[derive(Debug, Parser)]
+#[command(name = "executor-rs", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the executor node on the Zenoh bus until SIGINT/SIGTERM.
+    Run(RunArgs),
+    /// Plan one move from a JSON request (no network) and print the sampled trajectory as JSON.
+    Plan {
+        /// JSON request file (`-` for stdin).
+        #[arg(long)]
+        request: PathBuf,
+    },
+    /// Decode and re-encode every `<full.Name>.bin` protobuf vector of a directory.
+    Codec {
+        /// Directory with `<full.Name>.bin` files.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Directory to write the re-encoded files to (created if missing).
+        #[arg(long = "out")]
+        output: PathBuf,
+    },
+}
+
+/// Flags of `run`; each overrides the matching `LTODO_*` variable.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Zenoh endpoint(s) to connect to, e.g. tcp/127.0.0.1:7447 (repeat or comma-separate).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Control period in milliseconds (one setpoint per period).
+    #[arg(long)]
+    pub control_period_ms: Option<f64>,
+    /// Instance name used in the status and liveliness keys.
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// Registry file to check against (default: the copy embedded at build time).
+    #[arg(long)]
+    pub registry: Option<PathBuf>,
+    /// Log line format.
+    #[arg(long, value_enum)]
+    pub log_format: Option<LogFormat>,
+    /// Log level: error, warn, info, debug or trace.
+    #[arg(long)]
+    pub log_level: Option<String>,
+}
+
+fn init_logging(config: &NodeConfig) {
+    let level = config.level().unwrap_or(tracing::Level::INFO);
+    let builder = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_max_level(level);
+    let result = match config.log_format {
+        LogFormat::Json => builder.json().try_init(),
+        LogFormat::Text => builder.try_init(),
+    };
+    if let Err(e) = result {
+        eprintln!("executor-rs: logging not initialised: {e}");
+    }
+}
+
+fn run(args: RunArgs) -> ExitCode {
+    let overrides = Overrides {
+        connect: args.connect,
+        control_period_ms: args.control_period_ms,
+        instance: args.instance,
+        registry: args.registry,
+        log_format: args.log_format,
+        log_level: args.log_level,
+    };
+    let config = match NodeConfig::resolve(|k| std::env::var(k).ok(), &overrides) {
+        Ok(config) => config,
+        Err(e) => {
+            eprintln!("executor-rs: bad configuration: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    init_logging(&config);
+    tracing::info!(
+        connect = ?config.connect,
+        control_period_ms = config.control_period_ms,
+        instance = %config.instance,
+        registry = %config
+            .registry
+            .as_ref()
+            .map_or_else(|| "embedded".to_string(), |p| p.display().to_string()),
+        log_format = ?config.log_format,
+        log_level = %config.log_level,
+        version = env!("CARGO_PKG_VERSION"),
+        "resolved configuration"
+    );
+
+    let loaded = registry::load(config.registry.as_deref()).and_then(|loaded| {
+        registry::check(
+            &loaded,
+            &registry::executor_declarations(),
+            registry::EXECUTOR_SERVICE,
+        )
+        .map(|()| loaded)
+    });
+    let loaded = match loaded {
+        Ok(loaded) => loaded,
+        Err(e) => {
+            tracing::error!(error = %e, "registry check failed; refusing to start");
+            eprintln!("executor-rs: {e}");
+            return ExitCode::from(EXIT_REGISTRY);
+        }
+    };
+    tracing::info!(source = %loaded.source, digest = %loaded.digest, "registry checked");
+    let future = registry::undeclared(
+        &loaded,
+        &registry::executor_declarations(),
+        registry::EXECUTOR_SERVICE,
+    );
+    if !future.is_empty() {
+        tracing::warn!(keys = ?future, "the registry lists executor keys this build does not serve yet");
+    }
+
+    let (tx, rx) = std::sync::mpsc::channel();
+    if let Err(e) = ctrlc::set_handler(move || {
+        let _ = tx.send(());
+    }) {
+        eprintln!("executor-rs: cannot install the signal handler: {e}");
+        return ExitCode::from(EXIT_FAILURE);
+    }
+    match node::run(&config, &loaded, rx) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %format!("{e:#}"), "executor failed");
+            eprintln!("executor-rs: {e:#}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+fn plan(request: &std::path::Path) -> ExitCode {
+    let bad = |message: String| {
+        eprintln!("executor-rs plan: {message}");
+        ExitCode::from(EXIT_BAD_INPUT)
+    };
+    let text = if request.as_os_str() == "-" {
+        let mut text = String::new();
+        match std::io::Read::read_to_string(&mut std::io::stdin(), &mut text) {
+            Ok(_) => text,
+            Err(e) => return bad(format!("cannot read the request from stdin: {e}")),
+        }
+    } else {
+        match std::fs::read_to_string(request) {
+            Ok(text) => text,
+            Err(e) => return bad(format!("cannot read {}: {e}", request.display())),
+        }
+    };
+    let planned = plan_json::parse_request(&text).and_then(|r| planner::plan(&r));
+    let plan = match planned {
+        Ok(plan) => plan,
+        Err(e) => return bad(e.to_string().replace('\n', " ")),
+    };
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let written = plan_json::write_plan(&plan, &mut out)
+        .map_err(|e| e.to_string())
+        .and_then(|()| {
+            writeln!(out)
+                .and_then(|()| out.flush())
+                .map_err(|e| e.to_string())
+        });
+    match written {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("executor-rs plan: cannot write the plan: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+fn codec(input: &std::path::Path, output: &std::path::Path) -> ExitCode {
+    match codec::roundtrip_dir(input, output) {
+        Ok(n) => {
+            eprintln!(
+                "executor-rs codec: re-encoded {n} vectors from {} into {}",
+                input.display(),
+                output.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("executor-rs codec: {e}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}
+
+/// Runs the parsed command line and returns the process exit code.
+pub fn main_with(cli: Cli) -> ExitCode {
+    match cli.command {
+        Command::Run(args) => run(args),
+        Command::Plan { request } => plan(&request),
+        Command::Codec { input, output } => codec(&input, &output),
+    }
+}

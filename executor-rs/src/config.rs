@@ -1,0 +1,321 @@
+//! The node's one typed configuration, resolved in one direction: defaults, then `LTODO_*`
+//! environment variables, then command-line flags.
+//!
+//! | field | default | environment | flag |
+//! |---|---|---|---|
+//! | Zenoh endpoints to connect to | `tcp/127.0.0.1:7447` | `LTODO_CONNECT` (comma-separated) | `--connect` (repeatable or comma-separated) |
+//! | control period, milliseconds | 4 (YuMi EGM rate, 250 Hz) | `LTODO_CONTROL_PERIOD_MS` | `--control-period-ms` |
+//! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
+//! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
+//! | log format | `text` | `LTODO_LOG_FORMAT` | `--log-format` |
+//! | log level | `info` | `LTODO_LOG_LEVEL` | `--log-level` |
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::Serialize;
+
+/// Default Zenoh endpoint: a router on this machine.
+pub const DEFAULT_CONNECT: &str = "tcp/127.0.0.1:7447";
+
+/// Default control period, milliseconds (YuMi's EGM interface runs at 250 Hz).
+pub const DEFAULT_CONTROL_PERIOD_MS: f64 = 4.0;
+
+/// Smallest accepted control period, milliseconds.
+pub const MIN_CONTROL_PERIOD_MS: f64 = 0.5;
+
+/// Largest accepted control period, milliseconds.
+pub const MAX_CONTROL_PERIOD_MS: f64 = 1000.0;
+
+/// How log lines are written to stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line (for log collectors).
+    Json,
+}
+
+impl std::str::FromStr for LogFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "text" => Ok(LogFormat::Text),
+            "json" => Ok(LogFormat::Json),
+            other => Err(format!("`{other}` is not a log format (text or json)")),
+        }
+    }
+}
+
+/// Resolved configuration of `executor-rs run`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NodeConfig {
+    /// Zenoh endpoints the client session connects to, e.g. `tcp/127.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// Control period, milliseconds: one setpoint is published per period.
+    pub control_period_ms: f64,
+    /// Unique name of this process on the bus (in the status and liveliness keys).
+    pub instance: String,
+    /// Registry file to check against; `None` means the copy embedded at build time.
+    pub registry: Option<PathBuf>,
+    /// Log line format.
+    pub log_format: LogFormat,
+    /// Most verbose level logged: error, warn, info, debug or trace.
+    pub log_level: String,
+}
+
+impl Default for NodeConfig {
+    fn default() -> Self {
+        Self {
+            connect: vec![DEFAULT_CONNECT.to_string()],
+            control_period_ms: DEFAULT_CONTROL_PERIOD_MS,
+            instance: format!("executor-{}", std::process::id()),
+            registry: None,
+            log_format: LogFormat::Text,
+            log_level: "info".to_string(),
+        }
+    }
+}
+
+/// Values given on the command line; `None` (or empty) means "not given".
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `--connect`.
+    pub connect: Vec<String>,
+    /// `--control-period-ms`.
+    pub control_period_ms: Option<f64>,
+    /// `--instance`.
+    pub instance: Option<String>,
+    /// `--registry`.
+    pub registry: Option<PathBuf>,
+    /// `--log-format`.
+    pub log_format: Option<LogFormat>,
+    /// `--log-level`.
+    pub log_level: Option<String>,
+}
+
+/// A configuration value that cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{source_name}: {message}")]
+pub struct ConfigError {
+    /// Where the value came from, e.g. `LTODO_CONTROL_PERIOD_MS` or `--instance`.
+    pub source_name: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+fn error(source: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError {
+        source_name: source.to_string(),
+        message: message.into(),
+    }
+}
+
+fn split_endpoints(value: &str) -> Vec<String> {
+    value
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::to_string)
+        .collect()
+}
+
+impl NodeConfig {
+    /// Resolves defaults, then the environment read through `env`, then `overrides`.
+    ///
+    /// `env` is a parameter (normally `|k| std::env::var(k).ok()`) so tests need not touch the
+    /// process environment.
+    pub fn resolve(
+        env: impl Fn(&str) -> Option<String>,
+        overrides: &Overrides,
+    ) -> Result<Self, ConfigError> {
+        let mut config = Self::default();
+        if let Some(value) = env("LTODO_CONNECT") {
+            config.connect = split_endpoints(&value);
+            if config.connect.is_empty() {
+                return Err(error("LTODO_CONNECT", "lists no endpoint"));
+            }
+        }
+        if let Some(value) = env("LTODO_CONTROL_PERIOD_MS") {
+            config.control_period_ms = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_CONTROL_PERIOD_MS",
+                    format!("`{value}` is not a number of milliseconds"),
+                )
+            })?;
+            config.check_period("LTODO_CONTROL_PERIOD_MS")?;
+        }
+        if let Some(value) = env("LTODO_INSTANCE") {
+            config.instance = value;
+            config.check_instance("LTODO_INSTANCE")?;
+        }
+        if let Some(value) = env("LTODO_REGISTRY") {
+            if !value.is_empty() {
+                config.registry = Some(PathBuf::from(value));
+            }
+        }
+        if let Some(value) = env("LTODO_LOG_FORMAT") {
+            config.log_format = value
+                .parse()
+                .map_err(|e: String| error("LTODO_LOG_FORMAT", e))?;
+        }
+        if let Some(value) = env("LTODO_LOG_LEVEL") {
+            config.log_level = value;
+            config.check_level("LTODO_LOG_LEVEL")?;
+        }
+
+        if !overrides.connect.is_empty() {
+            config.connect = overrides
+                .connect
+                .iter()
+                .flat_map(|v| split_endpoints(v))
+                .collect();
+            if config.connect.is_empty() {
+                return Err(error("--connect", "lists no endpoint"));
+            }
+        }
+        if let Some(value) = overrides.control_period_ms {
+            config.control_period_ms = value;
+            config.check_period("--control-period-ms")?;
+        }
+        if let Some(value) = &overrides.instance {
+            config.instance = value.clone();
+            config.check_instance("--instance")?;
+        }
+        if let Some(value) = &overrides.registry {
+            config.registry = Some(value.clone());
+        }
+        if let Some(value) = overrides.log_format {
+            config.log_format = value;
+        }
+        if let Some(value) = &overrides.log_level {
+            config.log_level = value.clone();
+            config.check_level("--log-level")?;
+        }
+        Ok(config)
+    }
+
+    fn check_period(&self, source: &str) -> Result<(), ConfigError> {
+        let ms = self.control_period_ms;
+        if !ms.is_finite() || !(MIN_CONTROL_PERIOD_MS..=MAX_CONTROL_PERIOD_MS).contains(&ms) {
+            return Err(error(
+                source,
+                format!("control period {ms} ms is outside [{MIN_CONTROL_PERIOD_MS}, {MAX_CONTROL_PERIOD_MS}] ms"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_instance(&self, source: &str) -> Result<(), ConfigError> {
+        let ok = !self.instance.is_empty()
+            && self
+                .instance
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+        if !ok {
+            return Err(error(
+                source,
+                format!(
+                    "instance `{}` must be non-empty and use only letters, digits, `-`, `_` and `.` (it becomes one key chunk)",
+                    self.instance
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_level(&self, source: &str) -> Result<(), ConfigError> {
+        self.level()
+            .map(|_| ())
+            .ok_or_else(|| error(source, format!("`{}` is not a log level", self.log_level)))
+    }
+
+    /// The log level as a tracing filter.
+    pub fn level(&self) -> Option<tracing::Level> {
+        self.log_level.parse().ok()
+    }
+
+    /// The control period.
+    pub fn control_period(&self) -> Duration {
+        Duration::from_secs_f64(self.control_period_ms / 1000.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn env(pairs: &[(&str, &str)]) -> impl Fn(&str) -> Option<String> {
+        let map: HashMap<String, String> = pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        move |k| map.get(k).cloned()
+    }
+
+    #[test]
+    fn defaults() {
+        let config = NodeConfig::resolve(env(&[]), &Overrides::default()).unwrap();
+        assert_eq!(config.connect, vec![DEFAULT_CONNECT]);
+        assert_eq!(config.control_period_ms, 4.0);
+        assert_eq!(config.instance, format!("executor-{}", std::process::id()));
+        assert_eq!(config.registry, None);
+        assert_eq!(config.control_period(), Duration::from_millis(4));
+    }
+
+    #[test]
+    fn environment_then_flags() {
+        let e = env(&[
+            ("LTODO_CONNECT", "tcp/10.0.0.1:7447, tcp/10.0.0.2:7447"),
+            ("LTODO_CONTROL_PERIOD_MS", "2"),
+            ("LTODO_INSTANCE", "exec-a"),
+            ("LTODO_REGISTRY", "/tmp/r.json"),
+            ("LTODO_LOG_FORMAT", "json"),
+        ]);
+        let config = NodeConfig::resolve(&e, &Overrides::default()).unwrap();
+        assert_eq!(config.connect.len(), 2);
+        assert_eq!(config.control_period_ms, 2.0);
+        assert_eq!(config.instance, "exec-a");
+        assert_eq!(config.log_format, LogFormat::Json);
+
+        let flags = Overrides {
+            connect: vec!["tcp/127.0.0.1:7000".into()],
+            control_period_ms: Some(8.0),
+            instance: Some("exec-b".into()),
+            ..Overrides::default()
+        };
+        let config = NodeConfig::resolve(&e, &flags).unwrap();
+        assert_eq!(config.connect, vec!["tcp/127.0.0.1:7000"]);
+        assert_eq!(config.control_period_ms, 8.0);
+        assert_eq!(config.instance, "exec-b");
+        assert_eq!(config.registry, Some(PathBuf::from("/tmp/r.json")));
+    }
+
+    #[test]
+    fn bad_values_name_their_source() {
+        let err = NodeConfig::resolve(
+            env(&[("LTODO_CONTROL_PERIOD_MS", "fast")]),
+            &Overrides::default(),
+        )
+        .unwrap_err();
+        assert_eq!(err.source_name, "LTODO_CONTROL_PERIOD_MS");
+        let flags = Overrides {
+            control_period_ms: Some(0.0),
+            ..Overrides::default()
+        };
+        let err = NodeConfig::resolve(env(&[]), &flags).unwrap_err();
+        assert_eq!(err.source_name, "--control-period-ms");
+        let flags = Overrides {
+            instance: Some("a/b".into()),
+            ..Overrides::default()
+        };
+        assert_eq!(
+            NodeConfig::resolve(env(&[]), &flags)
+                .unwrap_err()
+                .source_name,
+            "--instance"
+        );
+    }
+}

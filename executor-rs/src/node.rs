@@ -1,0 +1,477 @@
+//! The executor node: Zenoh session, declarations, the command thread and the streaming thread.
+//!
+//! Everything that decides lives in [`Supervisor`](crate::supervisor::Supervisor) and
+//! [`stream`](crate::stream); this module only connects them to Zenoh.
+//!
+//! Bus conventions (every key is checked against the registry before anything is declared):
+//!
+//! | key | kind | payload |
+//! |---|---|---|
+//! | `ltodo/executor/command` | queryable | `MotionCommand` -> `CommandAck` |
+//! | `ltodo/executor/setpoint` | publisher | `JointSetpoint`, one per control period |
+//! | `ltodo/executor/result` | publisher | `MotionResult`, once per accepted motion |
+//! | `ltodo/executor/state` | publisher | `RobotState`, at start and after each motion |
+//! | `ltodo/status/executor/<instance>` | queryable | `StatusRequest` -> `ServiceStatus` |
+//! | `ltodo/alive/executor/<instance>` | liveliness token | - |
+//!
+//! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
+//! message name as schema (e.g. `application/protobuf;ltodo_msgs.CommandAck`). Replies are sent on
+//! the queryable's own key. Setpoints are published express (no batching) at priority
+//! `RealTime` with congestion control `Drop`, so a slow subscriber can never block the real-time
+//! thread; results and states use `Block`, so they are never dropped.
+//!
+//! Threads: Zenoh runs its own runtime; the command thread takes queries from a FIFO channel,
+//! decides, replies and hands accepted motions to the streaming thread (a plain `std::thread`,
+//! no async runtime) over a channel; cancel and e-stop reach it through a lock-free
+//! [`Interrupt`]. The status queryable answers from a Zenoh callback (it only encodes).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{anyhow, Context as _};
+use prost::{Message, Name};
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::{Session, Wait};
+
+use crate::config::NodeConfig;
+use crate::limits::scaled_robot_limits;
+use crate::msgs;
+use crate::registry::{self, LoadedRegistry};
+use crate::stream::{self, Interrupt, InterruptKind, SetpointSink, StreamParams};
+use crate::supervisor::{Decision, Motion, Outcome, Supervisor};
+use crate::validate::CAPABILITIES;
+
+/// How often the command thread checks for shutdown while no query arrives.
+const COMMAND_POLL: Duration = Duration::from_millis(50);
+
+/// The `application/protobuf` encoding with the full name of `M` as schema.
+pub fn protobuf_encoding<M: Name>() -> Encoding {
+    Encoding::APPLICATION_PROTOBUF.with_schema(M::full_name())
+}
+
+/// The Zenoh configuration: client mode, the configured endpoints, no multicast scouting.
+pub fn zenoh_config(config: &NodeConfig) -> anyhow::Result<zenoh::Config> {
+    let mut zc = zenoh::Config::default();
+    let set = |zc: &mut zenoh::Config, key: &str, value: String| {
+        zc.insert_json5(key, &value)
+            .map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
+    };
+    set(&mut zc, "mode", "\"client\"".into())?;
+    set(
+        &mut zc,
+        "connect/endpoints",
+        serde_json::to_string(&config.connect)?,
+    )?;
+    set(&mut zc, "scouting/multicast/enabled", "false".into())?;
+    Ok(zc)
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Per-publisher header source: producer clock and a sequence number.
+#[derive(Debug, Default)]
+struct HeaderSource(AtomicU64);
+
+impl HeaderSource {
+    fn next(&self) -> msgs::Header {
+        msgs::Header {
+            stamp_ns: now_ns(),
+            seq: self.0.fetch_add(1, Ordering::Relaxed),
+            frame_id: String::new(),
+            trace_id: String::new(),
+        }
+    }
+}
+
+fn lock(supervisor: &Mutex<Supervisor>) -> MutexGuard<'_, Supervisor> {
+    // A panic elsewhere must not take the e-stop path down with it.
+    supervisor.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Publishes setpoints on Zenoh; counts failed puts instead of logging inside the loop.
+struct ZenohSink<'a> {
+    publisher: &'a Publisher<'static>,
+    failures: std::cell::Cell<u32>,
+}
+
+impl SetpointSink for ZenohSink<'_> {
+    type Payload = ZBytes;
+
+    fn prepare(&self, bytes: Vec<u8>) -> ZBytes {
+        ZBytes::from(bytes)
+    }
+
+    fn publish(&self, payload: ZBytes) {
+        if self.publisher.put(payload).wait().is_err() {
+            self.failures.set(self.failures.get() + 1);
+        }
+    }
+}
+
+/// Publishers owned by the streaming thread.
+struct Outputs {
+    setpoint: Publisher<'static>,
+    result: Publisher<'static>,
+    state: Publisher<'static>,
+    result_headers: HeaderSource,
+    state_headers: HeaderSource,
+}
+
+fn publish_state(outputs: &Outputs, supervisor: &Mutex<Supervisor>) {
+    let state = lock(supervisor).robot_state(outputs.state_headers.next());
+    if let Err(e) = outputs.state.put(state.encode_to_vec()).wait() {
+        tracing::warn!(error = %e, "could not publish RobotState");
+    }
+}
+
+fn streaming_thread(
+    jobs: Receiver<Motion>,
+    outputs: Outputs,
+    supervisor: Arc<Mutex<Supervisor>>,
+    interrupt: Arc<Interrupt>,
+    period: Duration,
+) -> Outputs {
+    let params = StreamParams {
+        period,
+        stop_limits: scaled_robot_limits(1.0),
+    };
+    while let Ok(motion) = jobs.recv() {
+        let sink = ZenohSink {
+            publisher: &outputs.setpoint,
+            failures: std::cell::Cell::new(0),
+        };
+        let report = stream::stream(&motion, &sink, &interrupt, &params);
+        let outcome = match report.outcome.clone() {
+            Outcome::EStopped { .. } => Outcome::EStopped {
+                reason: lock(&supervisor)
+                    .estop_reason()
+                    .unwrap_or("e-stop")
+                    .to_string(),
+            },
+            other => other,
+        };
+        lock(&supervisor).finish(report.command_id, &report.final_position);
+        let (status, error) = outcome.to_status(report.command_id);
+        let result = msgs::MotionResult {
+            header: Some(outputs.result_headers.next()),
+            command_id: report.command_id,
+            status: status as i32,
+            error,
+            setpoints_sent: report.setpoints_sent,
+            duration: report.duration,
+        };
+        if let Err(e) = outputs.result.put(result.encode_to_vec()).wait() {
+            tracing::error!(command_id = report.command_id, error = %e, "could not publish MotionResult");
+        }
+        publish_state(&outputs, &supervisor);
+        tracing::info!(
+            command_id = report.command_id,
+            primitive = motion.primitive,
+            status = status.as_str_name(),
+            setpoints_sent = report.setpoints_sent,
+            planned_setpoints = motion.plan.setpoints.len(),
+            duration_s = report.duration,
+            max_late_us = report.max_lateness.as_micros() as u64,
+            mean_late_us = report.mean_lateness.as_micros() as u64,
+            stop_planning_us = report.stop_planning.map(|d| d.as_micros() as u64),
+            failed_puts = sink.failures.get(),
+            "motion finished"
+        );
+    }
+    outputs
+}
+
+struct CommandContext {
+    supervisor: Arc<Mutex<Supervisor>>,
+    interrupt: Arc<Interrupt>,
+    jobs: Sender<Motion>,
+    encoding: Encoding,
+}
+
+fn primitive_of(payload: &[u8]) -> &'static str {
+    msgs::MotionCommand::decode(payload)
+        .ok()
+        .and_then(|c| c.primitive.as_ref().map(crate::validate::primitive_name))
+        .unwrap_or("-")
+}
+
+fn handle_command(ctx: &CommandContext, query: &Query) {
+    let payload = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+    let decision = lock(&ctx.supervisor).handle_payload(&payload);
+    // An e-stop stops the stream before the ack leaves.
+    if let Decision::EStop {
+        running: Some(_), ..
+    } = &decision
+    {
+        ctx.interrupt.request(InterruptKind::EStop);
+    }
+    let ack = decision.ack();
+    let reply = query
+        .reply(query.key_expr().clone(), ack.encode_to_vec())
+        .encoding(ctx.encoding.clone())
+        .wait();
+    let (code, message) = ack.error.as_ref().map_or((msgs::ErrorCode::Ok, ""), |e| {
+        (
+            msgs::ErrorCode::try_from(e.code).unwrap_or(msgs::ErrorCode::Internal),
+            e.message.as_str(),
+        )
+    });
+    tracing::info!(
+        command_id = ack.command_id,
+        primitive = primitive_of(&payload),
+        accepted = ack.accepted,
+        code = code.as_str_name(),
+        message,
+        planned_duration_s = ack.planned_duration,
+        planned_setpoints = ack.planned_setpoints,
+        "command"
+    );
+    if let Err(e) = reply {
+        tracing::warn!(command_id = ack.command_id, error = %e, "could not reply CommandAck");
+    }
+    match decision {
+        Decision::Start { motion, .. } => {
+            ctx.interrupt.clear();
+            let id = motion.command_id;
+            if ctx.jobs.send(motion).is_err() {
+                tracing::error!(command_id = id, "streaming thread is gone; motion dropped");
+                lock(&ctx.supervisor).finish(id, &[]);
+            }
+        }
+        Decision::Cancel { .. } => ctx.interrupt.request(InterruptKind::Cancel),
+        Decision::EStop { .. } | Decision::Reject(_) | Decision::Nothing(_) => {}
+    }
+}
+
+/// Static facts reported by the status queryable.
+struct StatusInfo {
+    instance: String,
+    digest: String,
+    started: Instant,
+    control_period_ms: f64,
+    connect: String,
+    headers: HeaderSource,
+}
+
+fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::ServiceStatus {
+    let (active, estop) = {
+        let s = lock(supervisor);
+        (s.active(), s.estop_reason().map(str::to_string))
+    };
+    let detail = |key: &str, value: String| msgs::KeyValue {
+        key: key.into(),
+        value,
+    };
+    msgs::ServiceStatus {
+        header: Some(info.headers.next()),
+        service: registry::EXECUTOR_SERVICE.into(),
+        instance: info.instance.clone(),
+        state: msgs::ServiceState::Ready as i32,
+        version: env!("CARGO_PKG_VERSION").into(),
+        uptime: info.started.elapsed().as_secs_f64(),
+        pid: std::process::id(),
+        capabilities: CAPABILITIES.iter().map(|c| c.to_string()).collect(),
+        details: vec![
+            detail("control_period_ms", info.control_period_ms.to_string()),
+            detail("connect", info.connect.clone()),
+            detail(
+                "active_command_id",
+                active.map_or_else(String::new, |id| id.to_string()),
+            ),
+            detail("estopped", estop.is_some().to_string()),
+            detail("estop_reason", estop.unwrap_or_default()),
+        ],
+        registry_digest: info.digest.clone(),
+    }
+}
+
+/// Runs the node until `shutdown` receives (or its sender is dropped).
+///
+/// The registry must already have been checked (see [`registry::check`]); `registry` gives the
+/// digest reported in status replies.
+pub fn run(
+    config: &NodeConfig,
+    registry: &LoadedRegistry,
+    shutdown: Receiver<()>,
+) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let instance = config.instance.as_str();
+    let service = registry::EXECUTOR_SERVICE;
+    let status_key = registry::resolve_key(registry::KEY_STATUS, service, instance);
+    let alive_key = registry::resolve_key(registry::KEY_ALIVE, service, instance);
+
+    let session: Session = zenoh::open(zenoh_config(config)?).wait().map_err(|e| {
+        anyhow!(
+            "cannot open a Zenoh client session to {:?}: {e}",
+            config.connect
+        )
+    })?;
+    tracing::info!(zid = %session.zid(), "zenoh session open");
+
+    let period = config.control_period();
+    let supervisor = Arc::new(Mutex::new(Supervisor::new(period.as_secs_f64())));
+    let interrupt = Arc::new(Interrupt::default());
+
+    let declare_pub = |key: &str, encoding: Encoding, realtime: bool| {
+        let builder = session
+            .declare_publisher(key.to_string())
+            .encoding(encoding);
+        let builder = if realtime {
+            builder
+                .priority(Priority::RealTime)
+                .express(true)
+                .congestion_control(CongestionControl::Drop)
+        } else {
+            builder.congestion_control(CongestionControl::Block)
+        };
+        builder
+            .wait()
+            .map_err(|e| anyhow!("cannot declare publisher {key}: {e}"))
+    };
+    let outputs = Outputs {
+        setpoint: declare_pub(
+            registry::KEY_SETPOINT,
+            protobuf_encoding::<msgs::JointSetpoint>(),
+            true,
+        )?,
+        result: declare_pub(
+            registry::KEY_RESULT,
+            protobuf_encoding::<msgs::MotionResult>(),
+            false,
+        )?,
+        state: declare_pub(
+            registry::KEY_STATE,
+            protobuf_encoding::<msgs::RobotState>(),
+            false,
+        )?,
+        result_headers: HeaderSource::default(),
+        state_headers: HeaderSource::default(),
+    };
+    publish_state(&outputs, &supervisor);
+
+    let (job_tx, job_rx) = mpsc::channel::<Motion>();
+    let streamer = {
+        let supervisor = supervisor.clone();
+        let interrupt = interrupt.clone();
+        std::thread::Builder::new()
+            .name("setpoint-stream".into())
+            .spawn(move || streaming_thread(job_rx, outputs, supervisor, interrupt, period))
+            .context("cannot start the streaming thread")?
+    };
+
+    let info = Arc::new(StatusInfo {
+        instance: instance.to_string(),
+        digest: registry.digest.clone(),
+        started,
+        control_period_ms: config.control_period_ms,
+        connect: config.connect.join(","),
+        headers: HeaderSource::default(),
+    });
+    let status_queryable = {
+        let supervisor = supervisor.clone();
+        let info = info.clone();
+        let key = status_key.clone();
+        let encoding = protobuf_encoding::<msgs::ServiceStatus>();
+        session
+            .declare_queryable(status_key.clone())
+            .callback(move |query| {
+                let status = status_message(&info, &supervisor);
+                if let Err(e) = query
+                    .reply(key.clone(), status.encode_to_vec())
+                    .encoding(encoding.clone())
+                    .wait()
+                {
+                    tracing::warn!(error = %e, "could not reply ServiceStatus");
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("cannot declare queryable {status_key}: {e}"))?
+    };
+
+    let command_queryable = session
+        .declare_queryable(registry::KEY_COMMAND)
+        .wait()
+        .map_err(|e| anyhow!("cannot declare queryable {}: {e}", registry::KEY_COMMAND))?;
+    let stopping = Arc::new(AtomicBool::new(false));
+    let commander = {
+        let stopping = stopping.clone();
+        let ctx = CommandContext {
+            supervisor: supervisor.clone(),
+            interrupt: interrupt.clone(),
+            jobs: job_tx,
+            encoding: protobuf_encoding::<msgs::CommandAck>(),
+        };
+        std::thread::Builder::new()
+            .name("commands".into())
+            .spawn(move || {
+                while !stopping.load(Ordering::SeqCst) {
+                    match command_queryable.recv_timeout(COMMAND_POLL) {
+                        Ok(Some(query)) => handle_command(&ctx, &query),
+                        Ok(None) => {}
+                        Err(e) => {
+                            tracing::error!(error = %e, "command queryable closed");
+                            break;
+                        }
+                    }
+                }
+                // Dropping `ctx` closes the job channel, which ends the streaming thread.
+                command_queryable
+            })
+            .context("cannot start the command thread")?
+    };
+
+    let token = session
+        .liveliness()
+        .declare_token(alive_key.clone())
+        .wait()
+        .map_err(|e| anyhow!("cannot declare liveliness token {alive_key}: {e}"))?;
+    tracing::info!(
+        command = registry::KEY_COMMAND,
+        status = %status_key,
+        alive = %alive_key,
+        "executor ready"
+    );
+
+    // Wait for SIGINT/SIGTERM (or the sender going away).
+    let _ = shutdown.recv();
+    tracing::info!("shutting down");
+    stopping.store(true, Ordering::SeqCst);
+    interrupt.request(InterruptKind::Shutdown);
+    let command_queryable = commander
+        .join()
+        .map_err(|_| anyhow!("the command thread panicked"))?;
+    let outputs = streamer
+        .join()
+        .map_err(|_| anyhow!("the streaming thread panicked"))?;
+
+    let mut errors = Vec::new();
+    let mut note = |what: &str, r: zenoh::Result<()>| {
+        if let Err(e) = r {
+            errors.push(format!("{what}: {e}"));
+        }
+    };
+    note("liveliness token", token.undeclare().wait());
+    note("command queryable", command_queryable.undeclare().wait());
+    note("status queryable", status_queryable.undeclare().wait());
+    note("setpoint publisher", outputs.setpoint.undeclare().wait());
+    note("result publisher", outputs.result.undeclare().wait());
+    note("state publisher", outputs.state.undeclare().wait());
+    note("session", session.close().wait());
+    for e in &errors {
+        tracing::warn!(error = %e, "clean-up");
+    }
+    tracing::info!(
+        uptime_s = started.elapsed().as_secs_f64(),
+        "executor stopped"
+    );
+    Ok(())
+}

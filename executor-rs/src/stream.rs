@@ -1,0 +1,393 @@
+//! The real-time setpoint loop: publishes a planned motion one setpoint per control period.
+//!
+//! [`stream`] runs on a dedicated OS thread, never on the async runtime. It is generic over a
+//! [`SetpointSink`], so the node plugs in a Zenoh publisher and tests plug in a recorder.
+//!
+//! Timing: every setpoint is encoded (and turned into the sink's payload type) **before** the
+//! loop starts, so the loop itself only waits and publishes. Setpoint `k` (index `k`, 0-based)
+//! is published at the absolute deadline `start + k * period`: the thread sleeps until
+//! [`SPIN_MARGIN`] before the deadline, then spins, so sleep overshoot does not accumulate and the
+//! jitter stays in the microseconds. `stamp_ns` of each setpoint is its scheduled publication time
+//! (Unix nanoseconds).
+//!
+//! Interrupts ([`Interrupt`]), checked before each publication and while waiting:
+//! - **e-stop** (and shutdown): no further setpoint is published; the robot is left at the last
+//!   published setpoint.
+//! - **cancel**: checked right after a publication, so the next deadline is a whole period away:
+//!   Ruckig plans a jerk-limited stop from the setpoint just published (its position, velocity and
+//!   acceleration) to zero velocity, the stop's setpoints are encoded, and streaming continues
+//!   with them (indices and `time_from_start` continue, `last = true` on the final one). This is
+//!   the only planning and allocation on the thread, once per cancel; it takes well under a
+//!   period (the time is reported).
+
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use prost::Message;
+
+use crate::limits::ARM_DOFS;
+use crate::msgs;
+use crate::msgs::ErrorCode;
+use crate::planner::{self, KinematicLimits, KinematicState, Plan, Setpoint};
+use crate::supervisor::{Motion, Outcome};
+
+/// The loop sleeps until this long before a deadline, then spins. Large enough to absorb the
+/// usual Linux sleep overshoot (tens to a few hundred microseconds on a loaded 2-core machine),
+/// small enough to cost under a tenth of a core at 4 ms.
+pub const SPIN_MARGIN: Duration = Duration::from_micros(300);
+
+/// Longest single sleep while waiting, so an e-stop is noticed within about a millisecond even
+/// between setpoints of a slow control period.
+pub const MAX_SLEEP: Duration = Duration::from_millis(1);
+
+/// Where setpoints go. `prepare` runs before the loop (may allocate), `publish` inside it.
+pub trait SetpointSink {
+    /// What is handed to `publish`, e.g. Zenoh `ZBytes`.
+    type Payload;
+    /// Turns encoded bytes into a payload; called before the loop.
+    fn prepare(&self, bytes: Vec<u8>) -> Self::Payload;
+    /// Publishes one setpoint; called once per control period.
+    fn publish(&self, payload: Self::Payload);
+}
+
+/// What interrupts a stream, in increasing severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum InterruptKind {
+    /// Nothing.
+    None = 0,
+    /// Jerk-limited stop.
+    Cancel = 1,
+    /// Stop publishing at once.
+    EStop = 2,
+    /// Stop publishing at once: the executor is shutting down.
+    Shutdown = 3,
+}
+
+/// A lock-free interrupt flag shared by the command thread and the streaming thread. Requests
+/// only raise the severity, so a cancel cannot downgrade an e-stop.
+#[derive(Debug, Default)]
+pub struct Interrupt(AtomicU8);
+
+impl Interrupt {
+    /// Raises the interrupt to at least `kind`.
+    pub fn request(&self, kind: InterruptKind) {
+        self.0.fetch_max(kind as u8, Ordering::SeqCst);
+    }
+
+    /// Current interrupt.
+    pub fn get(&self) -> InterruptKind {
+        match self.0.load(Ordering::SeqCst) {
+            0 => InterruptKind::None,
+            1 => InterruptKind::Cancel,
+            2 => InterruptKind::EStop,
+            _ => InterruptKind::Shutdown,
+        }
+    }
+
+    /// Clears a cancel or e-stop (done before a new motion starts, never during one). A shutdown
+    /// is never cleared, so a motion accepted while the executor stops cannot delay the exit.
+    pub fn clear(&self) {
+        let _ = self
+            .0
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| {
+                (v < InterruptKind::Shutdown as u8).then_some(0)
+            });
+    }
+
+    fn hard(&self) -> bool {
+        self.get() >= InterruptKind::EStop
+    }
+}
+
+/// How a stream went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamReport {
+    /// The streamed command.
+    pub command_id: u64,
+    /// Why it ended.
+    pub outcome: Outcome,
+    /// Setpoints published, including those of a stop.
+    pub setpoints_sent: u32,
+    /// `time_from_start` of the last published setpoint, seconds (0 when none was published).
+    pub duration: f64,
+    /// Position the robot was last commanded to, 14 joints (the start when nothing was sent).
+    pub final_position: Vec<f64>,
+    /// Largest delay of a publication after its deadline.
+    pub max_lateness: Duration,
+    /// Mean delay of a publication after its deadline.
+    pub mean_lateness: Duration,
+    /// Time spent planning and encoding the stop after a cancel.
+    pub stop_planning: Option<Duration>,
+}
+
+/// Timing and identity parameters of one stream.
+#[derive(Debug, Clone)]
+pub struct StreamParams {
+    /// Control period.
+    pub period: Duration,
+    /// Limits for a cancel's stop (normally the full robot limits: stop as fast as allowed).
+    pub stop_limits: KinematicLimits,
+}
+
+fn unix_ns(time: SystemTime) -> u64 {
+    time.duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn split(values: &[f64]) -> (msgs::JointVector, msgs::JointVector) {
+    let (left, right) = values.split_at(ARM_DOFS.min(values.len()));
+    (
+        msgs::JointVector {
+            values: left.to_vec(),
+        },
+        msgs::JointVector {
+            values: right.to_vec(),
+        },
+    )
+}
+
+/// The `JointSetpoint` message for a 14-joint setpoint.
+pub fn joint_setpoint(
+    command_id: u64,
+    index: u32,
+    time_from_start: f64,
+    setpoint: &Setpoint,
+    stamp_ns: u64,
+    last: bool,
+) -> msgs::JointSetpoint {
+    let (left_position, right_position) = split(&setpoint.position);
+    let (left_velocity, right_velocity) = split(&setpoint.velocity);
+    msgs::JointSetpoint {
+        command_id,
+        index,
+        time_from_start,
+        left_position: Some(left_position),
+        right_position: Some(right_position),
+        left_velocity: Some(left_velocity),
+        right_velocity: Some(right_velocity),
+        stamp_ns,
+        last,
+    }
+}
+
+/// Where a segment sits in the stream: its first index and the time its setpoints are offset by.
+#[derive(Debug, Clone, Copy)]
+struct SegmentTiming {
+    first_index: u32,
+    /// Added to each setpoint's `t`, seconds (0 for the motion, the cancel time for a stop).
+    time_offset: f64,
+    /// Smallest `t` a setpoint is given, seconds: a stop shorter than one period still lands one
+    /// period after the setpoint it follows.
+    min_t: f64,
+}
+
+impl SegmentTiming {
+    fn time(&self, setpoint: &Setpoint) -> f64 {
+        self.time_offset + setpoint.t.max(self.min_t)
+    }
+}
+
+/// Encodes a segment: setpoint `j` gets index `first_index + j`, time `timing.time(..)` and
+/// stamp `stamp0 + index * period`; the segment's last setpoint is the stream's last.
+fn encode_segment<S: SetpointSink>(
+    sink: &S,
+    command_id: u64,
+    plan: &Plan,
+    timing: SegmentTiming,
+    stamp0_ns: u64,
+    period: Duration,
+) -> Vec<S::Payload> {
+    let n = plan.setpoints.len();
+    plan.setpoints
+        .iter()
+        .enumerate()
+        .map(|(j, s)| {
+            let index = timing.first_index + j as u32;
+            let message = joint_setpoint(
+                command_id,
+                index,
+                timing.time(s),
+                s,
+                stamp0_ns + u64::from(index) * period.as_nanos() as u64,
+                j + 1 == n,
+            );
+            sink.prepare(message.encode_to_vec())
+        })
+        .collect()
+}
+
+/// Waits until `deadline`; returns how late it woke, or `None` on an e-stop or shutdown.
+fn wait_until(deadline: Instant, interrupt: &Interrupt) -> Option<Duration> {
+    loop {
+        if interrupt.hard() {
+            return None;
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return Some(now - deadline);
+        }
+        let remaining = deadline - now;
+        if remaining > SPIN_MARGIN {
+            std::thread::sleep((remaining - SPIN_MARGIN).min(MAX_SLEEP));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Rough upper bound of the time to encode `n` setpoints, used to schedule the first deadline
+/// far enough ahead that encoding finishes first (prost encodes a setpoint in well under 1 us).
+fn encode_budget(n: usize) -> Duration {
+    Duration::from_millis(1) + Duration::from_micros(2 * n as u64)
+}
+
+fn hard_outcome(interrupt: &Interrupt) -> Outcome {
+    match interrupt.get() {
+        InterruptKind::Shutdown => Outcome::Aborted {
+            code: ErrorCode::Cancelled,
+            message: "the executor shut down while streaming; stopped without a stop trajectory"
+                .into(),
+        },
+        _ => Outcome::EStopped {
+            reason: String::new(),
+        },
+    }
+}
+
+/// Which setpoint was published last: in the motion or in the stop, and where in it.
+#[derive(Debug, Clone, Copy)]
+struct Sent {
+    in_stop: bool,
+    position: usize,
+    time: f64,
+}
+
+/// Streams `motion` to `sink` (see the module docs), returning how it went. Blocks for the
+/// duration of the motion. An e-stop outcome carries an empty reason; the caller knows it.
+pub fn stream<S: SetpointSink>(
+    motion: &Motion,
+    sink: &S,
+    interrupt: &Interrupt,
+    params: &StreamParams,
+) -> StreamReport {
+    let period = params.period;
+    let dt = period.as_secs_f64();
+    let id = motion.command_id;
+
+    // Schedule: the first setpoint is due once encoding is surely done.
+    let lead = encode_budget(motion.plan.setpoints.len());
+    let stamp0_ns = unix_ns(SystemTime::now() + lead);
+    let mut start = Instant::now() + lead;
+    let main_timing = SegmentTiming {
+        first_index: 0,
+        time_offset: 0.0,
+        min_t: 0.0,
+    };
+    let main = encode_segment(sink, id, &motion.plan, main_timing, stamp0_ns, period);
+    let now = Instant::now();
+    if now > start {
+        tracing::warn!(
+            command_id = id,
+            overrun_us = (now - start).as_micros() as u64,
+            "encoding overran its budget; the stream starts late"
+        );
+        start = now;
+    }
+
+    let mut payloads = main.into_iter();
+    let mut stop_plan: Option<Plan> = None;
+    let mut timing = main_timing;
+    let mut index: u32 = 0; // global index of the next setpoint
+    let mut sent: Option<Sent> = None;
+    let mut max_lateness = Duration::ZERO;
+    let mut total_lateness = Duration::ZERO;
+    let mut stop_planning = None;
+
+    // The loop only waits, publishes and does arithmetic; a cancel's stop is the exception.
+    let outcome = loop {
+        let Some(payload) = payloads.next() else {
+            break if stop_plan.is_some() {
+                Outcome::Cancelled
+            } else {
+                Outcome::Succeeded
+            };
+        };
+        let deadline = start + period * index;
+        let Some(lateness) = wait_until(deadline, interrupt) else {
+            break hard_outcome(interrupt);
+        };
+        sink.publish(payload);
+        max_lateness = max_lateness.max(lateness);
+        total_lateness += lateness;
+
+        let in_stop = stop_plan.is_some();
+        let segment = stop_plan.as_ref().unwrap_or(&motion.plan);
+        let position = (index - timing.first_index) as usize;
+        let time = timing.time(&segment.setpoints[position]);
+        let remaining = segment.setpoints.len() - position - 1;
+        sent = Some(Sent {
+            in_stop,
+            position,
+            time,
+        });
+        index += 1;
+
+        if !in_stop && remaining > 0 && interrupt.get() == InterruptKind::Cancel {
+            let began = Instant::now();
+            let s = &motion.plan.setpoints[position];
+            let state = KinematicState {
+                position: s.position.clone(),
+                velocity: s.velocity.clone(),
+                acceleration: s.acceleration.clone(),
+            };
+            match planner::plan_stop(&state, &params.stop_limits, dt) {
+                Ok(plan) => {
+                    timing = SegmentTiming {
+                        first_index: index,
+                        time_offset: time,
+                        min_t: dt,
+                    };
+                    payloads =
+                        encode_segment(sink, id, &plan, timing, stamp0_ns, period).into_iter();
+                    stop_plan = Some(plan);
+                    stop_planning = Some(began.elapsed());
+                }
+                Err(err) => {
+                    break Outcome::Aborted {
+                        code: ErrorCode::PlanningFailed,
+                        message: format!(
+                            "cancel: the stop could not be planned ({err}); streaming stopped at once"
+                        ),
+                    };
+                }
+            }
+        }
+    };
+
+    let (duration, final_position) = match sent {
+        None => (0.0, motion.start.position.clone()),
+        Some(sent) => {
+            let segment = if sent.in_stop {
+                stop_plan.as_ref().expect("a stop was streamed")
+            } else {
+                &motion.plan
+            };
+            (sent.time, segment.setpoints[sent.position].position.clone())
+        }
+    };
+    StreamReport {
+        command_id: id,
+        outcome,
+        setpoints_sent: index,
+        duration,
+        final_position,
+        max_lateness,
+        mean_lateness: if index > 0 {
+            total_lateness / index
+        } else {
+            Duration::ZERO
+        },
+        stop_planning,
+    }
+}

@@ -1,0 +1,345 @@
+//! The executor's decision logic: which command runs, what is rejected, and the commanded state.
+//!
+//! [`Supervisor`] is pure (no network, no threads, no clock): the node hands it each command and
+//! acts on the returned [`Decision`] (reply the ack, start a stream, raise an interrupt), and
+//! reports back with [`Supervisor::finish`] when a stream ends. So every rule below is unit-tested
+//! without Zenoh.
+//!
+//! Rules:
+//! - The commanded state is the 14-joint position (left arm then right arm, radians) the robot was
+//!   last told to hold. It starts at home ([`crate::limits::robot_home`]) and is always at rest
+//!   between motions.
+//! - `joint_move` and `home` plan from the commanded state to a target in which the arms that are
+//!   not selected keep their commanded position, so they hold while the others move; start and
+//!   target velocities and accelerations are zero. The speed scale `s` scales the velocity limits
+//!   by `s`, accelerations by `s^2` and jerks by `s^3`. `home` uses the full limits.
+//! - A command that fails [`validate`](crate::validate::validate) is rejected with its code. A
+//!   valid move is then rejected with `ESTOPPED` while the e-stop is latched (except `home`),
+//!   with `BUSY` while another command runs, and with `PLANNING_FAILED` when Ruckig fails or the
+//!   move would exceed [`crate::planner::MAX_DURATION`]. A rejected command changes nothing.
+//! - `cancel` naming the running command is accepted and asks the stream for a jerk-limited stop
+//!   (result `CANCELLED`). A cancel naming anything else is acknowledged as accepted with an
+//!   `ERROR_CODE_OK` error whose message says nothing was running, so that a cancel racing the
+//!   end of its motion is not reported as a failure.
+//! - `estop` is always accepted: streaming stops before the next setpoint (result `ESTOPPED`) and
+//!   the e-stop latches. While latched, every motion except `home` is rejected with `ESTOPPED`.
+//!   An accepted `home` is the deliberate recovery action and clears the latch; restarting the
+//!   executor clears it too.
+
+use crate::limits::{robot_home, scaled_robot_limits, ARM_DOFS, ROBOT_DOFS};
+use crate::msgs::{self, ErrorCode};
+use crate::planner::{self, KinematicState, Plan, PlanRequest};
+use crate::validate::{self, MoveRequest, Rejection, Request};
+
+/// A motion accepted for streaming.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Motion {
+    /// The caller's command id, echoed in setpoints and the result.
+    pub command_id: u64,
+    /// `joint_move` or `home`, for logs.
+    pub primitive: &'static str,
+    /// State the motion starts from (the commanded state, at rest), 14 joints.
+    pub start: KinematicState,
+    /// The planned 14-joint trajectory.
+    pub plan: Plan,
+}
+
+/// What the node must do about one command. Every variant carries the ack to reply first.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Rejected: reply the ack, nothing else.
+    Reject(msgs::CommandAck),
+    /// Reply the ack, then stream `motion`.
+    Start {
+        /// Accepted ack with the planned duration and number of setpoints.
+        ack: msgs::CommandAck,
+        /// The motion to stream.
+        motion: Motion,
+    },
+    /// Reply the ack, then ask the running stream of `command_id` for a jerk-limited stop.
+    Cancel {
+        /// Accepted ack.
+        ack: msgs::CommandAck,
+        /// The running command to stop.
+        command_id: u64,
+    },
+    /// Reply the ack after stopping the running stream (if any) at once; the e-stop is latched.
+    EStop {
+        /// Accepted ack.
+        ack: msgs::CommandAck,
+        /// The command that was streaming, if any.
+        running: Option<u64>,
+        /// Caller's reason.
+        reason: String,
+    },
+    /// Accepted but nothing to do (a cancel of a command that is not running).
+    Nothing(msgs::CommandAck),
+}
+
+impl Decision {
+    /// The ack to reply.
+    pub fn ack(&self) -> &msgs::CommandAck {
+        match self {
+            Decision::Reject(ack) | Decision::Nothing(ack) => ack,
+            Decision::Start { ack, .. }
+            | Decision::Cancel { ack, .. }
+            | Decision::EStop { ack, .. } => ack,
+        }
+    }
+}
+
+/// How a stream ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Every setpoint was sent; the robot is at the target.
+    Succeeded,
+    /// Cancelled; a jerk-limited stop was streamed.
+    Cancelled,
+    /// E-stopped; streaming stopped at once.
+    EStopped {
+        /// Caller's reason.
+        reason: String,
+    },
+    /// Stopped at once for another reason (shutdown, a failed stop plan).
+    Aborted {
+        /// Error code reported in the result.
+        code: ErrorCode,
+        /// Explanation.
+        message: String,
+    },
+}
+
+impl Outcome {
+    /// The `MotionStatus` and error reported in `MotionResult`.
+    pub fn to_status(&self, command_id: u64) -> (msgs::MotionStatus, Option<msgs::Error>) {
+        match self {
+            Outcome::Succeeded => (msgs::MotionStatus::Succeeded, None),
+            Outcome::Cancelled => (
+                msgs::MotionStatus::Cancelled,
+                Some(msgs::Error {
+                    code: ErrorCode::Cancelled as i32,
+                    message: format!(
+                        "command {command_id} was cancelled; stopped with a jerk-limited stop"
+                    ),
+                }),
+            ),
+            Outcome::EStopped { reason } => (
+                msgs::MotionStatus::Estopped,
+                Some(msgs::Error {
+                    code: ErrorCode::Estopped as i32,
+                    message: format!("e-stop: {reason}"),
+                }),
+            ),
+            Outcome::Aborted { code, message } => (
+                msgs::MotionStatus::Failed,
+                Some(msgs::Error {
+                    code: *code as i32,
+                    message: message.clone(),
+                }),
+            ),
+        }
+    }
+}
+
+/// Decision state of the executor. See the module docs for the rules.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    commanded: [f64; ROBOT_DOFS],
+    estop: Option<String>,
+    active: Option<u64>,
+    control_period: f64,
+}
+
+fn ack(command_id: u64) -> msgs::CommandAck {
+    msgs::CommandAck {
+        command_id,
+        accepted: true,
+        error: None,
+        planned_duration: 0.0,
+        planned_setpoints: 0,
+    }
+}
+
+fn reject(command_id: u64, rejection: &Rejection) -> Decision {
+    Decision::Reject(msgs::CommandAck {
+        command_id,
+        accepted: false,
+        error: Some(rejection.to_error()),
+        planned_duration: 0.0,
+        planned_setpoints: 0,
+    })
+}
+
+impl Supervisor {
+    /// A supervisor at home, idle, not e-stopped, planning at `control_period` seconds.
+    pub fn new(control_period: f64) -> Self {
+        Self {
+            commanded: robot_home(),
+            estop: None,
+            active: None,
+            control_period,
+        }
+    }
+
+    /// The commanded 14-joint position (left then right), radians.
+    pub fn commanded(&self) -> &[f64; ROBOT_DOFS] {
+        &self.commanded
+    }
+
+    /// The running command, if any.
+    pub fn active(&self) -> Option<u64> {
+        self.active
+    }
+
+    /// The e-stop reason while the e-stop is latched.
+    pub fn estop_reason(&self) -> Option<&str> {
+        self.estop.as_deref()
+    }
+
+    /// Control period the motions are sampled at, seconds.
+    pub fn control_period(&self) -> f64 {
+        self.control_period
+    }
+
+    /// Decodes and decides a command from raw query bytes (`MALFORMED` when they do not decode).
+    pub fn handle_payload(&mut self, payload: &[u8]) -> Decision {
+        match validate::decode(payload) {
+            Ok(command) => self.handle(&command),
+            Err(rejection) => reject(0, &rejection),
+        }
+    }
+
+    /// Decides `command`. Only accepted commands change the state.
+    pub fn handle(&mut self, command: &msgs::MotionCommand) -> Decision {
+        let id = command.command_id;
+        let request = match validate::validate(command) {
+            Ok(request) => request,
+            Err(rejection) => return reject(id, &rejection),
+        };
+        match request {
+            Request::Move(request) => self.handle_move(id, request),
+            Request::Cancel { command_id } => match self.active {
+                Some(active) if active == command_id => Decision::Cancel {
+                    ack: ack(id),
+                    command_id: active,
+                },
+                _ => Decision::Nothing(msgs::CommandAck {
+                    error: Some(msgs::Error {
+                        code: ErrorCode::Ok as i32,
+                        message: format!("command {command_id} is not running; nothing to cancel"),
+                    }),
+                    ..ack(id)
+                }),
+            },
+            Request::EStop { reason } => {
+                let reason = if reason.is_empty() {
+                    "no reason given".to_string()
+                } else {
+                    reason
+                };
+                self.estop = Some(reason.clone());
+                Decision::EStop {
+                    ack: ack(id),
+                    running: self.active,
+                    reason,
+                }
+            }
+        }
+    }
+
+    fn handle_move(&mut self, id: u64, request: MoveRequest) -> Decision {
+        if let Some(reason) = &self.estop {
+            if request.primitive != "home" {
+                return reject(
+                    id,
+                    &Rejection::new(
+                        ErrorCode::Estopped,
+                        format!("the e-stop is latched ({reason}); send `home` to clear it"),
+                    ),
+                );
+            }
+        }
+        if let Some(active) = self.active {
+            return reject(
+                id,
+                &Rejection::new(ErrorCode::Busy, format!("command {active} is running")),
+            );
+        }
+        let mut target = self.commanded;
+        if let Some(left) = request.left {
+            target[..ARM_DOFS].copy_from_slice(&left);
+        }
+        if let Some(right) = request.right {
+            target[ARM_DOFS..].copy_from_slice(&right);
+        }
+        let start = KinematicState::at_rest(self.commanded.to_vec());
+        let plan_request = PlanRequest {
+            start: start.clone(),
+            target: KinematicState::at_rest(target.to_vec()),
+            limits: scaled_robot_limits(request.speed_scale),
+            control_period: self.control_period,
+        };
+        let plan = match planner::plan(&plan_request) {
+            Ok(plan) => plan,
+            Err(err) => {
+                return reject(
+                    id,
+                    &Rejection::new(ErrorCode::PlanningFailed, err.to_string()),
+                )
+            }
+        };
+        if request.primitive == "home" {
+            self.estop = None;
+        }
+        self.active = Some(id);
+        Decision::Start {
+            ack: msgs::CommandAck {
+                planned_duration: plan.duration,
+                planned_setpoints: plan.setpoints.len() as u32,
+                ..ack(id)
+            },
+            motion: Motion {
+                command_id: id,
+                primitive: request.primitive,
+                start,
+                plan,
+            },
+        }
+    }
+
+    /// Records the end of the stream of `command_id`: the robot now holds `final_position`
+    /// (14 joints, radians). Ignored when `command_id` is not the running command.
+    pub fn finish(&mut self, command_id: u64, final_position: &[f64]) {
+        if self.active != Some(command_id) {
+            return;
+        }
+        if let Ok(position) = <[f64; ROBOT_DOFS]>::try_from(final_position) {
+            self.commanded = position;
+        }
+        self.active = None;
+    }
+
+    /// The commanded state as an `ltodo_msgs.RobotState` (velocities zero between motions;
+    /// grippers are not driven by this build, so their fields are left unset).
+    pub fn robot_state(&self, header: msgs::Header) -> msgs::RobotState {
+        let (left, right) = self.commanded.split_at(ARM_DOFS);
+        msgs::RobotState {
+            header: Some(header),
+            left_position: Some(msgs::JointVector {
+                values: left.to_vec(),
+            }),
+            right_position: Some(msgs::JointVector {
+                values: right.to_vec(),
+            }),
+            left_velocity: Some(msgs::JointVector {
+                values: vec![0.0; ARM_DOFS],
+            }),
+            right_velocity: Some(msgs::JointVector {
+                values: vec![0.0; ARM_DOFS],
+            }),
+            left_gripper: None,
+            right_gripper: None,
+            active_command_id: self.active.unwrap_or(0),
+        }
+    }
+}

@@ -1,0 +1,243 @@
+//! The built `executor-rs run` against a Zenoh router started inside the test, on loopback:
+//! liveliness, status, a streamed motion, a rejection that streams nothing, clean SIGTERM exit.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use executor_rs::limits::LEFT_HOME;
+use executor_rs::msgs::{self, motion_command::Primitive, Arm, ErrorCode};
+use prost::Message;
+use zenoh::Wait;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn session(mode: &str, endpoint: &str) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    config.insert_json5("mode", &format!("\"{mode}\"")).unwrap();
+    let key = if mode == "router" {
+        "listen/endpoints"
+    } else {
+        "connect/endpoints"
+    };
+    config
+        .insert_json5(key, &format!("[\"{endpoint}\"]"))
+        .unwrap();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    zenoh::open(config).wait().unwrap()
+}
+
+/// Kills the executor if the test fails half-way.
+struct Executor(Child);
+
+impl Drop for Executor {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn command(client: &zenoh::Session, command: &msgs::MotionCommand) -> (msgs::CommandAck, String) {
+    let replies = client
+        .get(executor_rs::registry::KEY_COMMAND)
+        .payload(command.encode_to_vec())
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().expect("one reply");
+    let sample = reply.result().expect("an ok reply");
+    (
+        msgs::CommandAck::decode(&*sample.payload().to_bytes()).unwrap(),
+        sample.encoding().to_string(),
+    )
+}
+
+#[test]
+fn executor_serves_status_and_streams_a_motion_over_zenoh() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let router = session("router", &endpoint);
+    let executor = Executor(
+        Command::new(env!("CARGO_BIN_EXE_executor-rs"))
+            .args([
+                "run",
+                "--instance",
+                "e2e-test",
+                "--control-period-ms",
+                "2",
+                "--connect",
+                &endpoint,
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let client = session("client", &endpoint);
+
+    // Liveliness: the token appears once the executor is ready.
+    let started = Instant::now();
+    loop {
+        let replies = client
+            .liveliness()
+            .get("ltodo/alive/executor/e2e-test")
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if replies.recv().is_ok() {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(15),
+            "the executor never became alive"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // Status on the wildcard every monitor uses.
+    let replies = client
+        .get("ltodo/status/**")
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().unwrap();
+    let sample = reply.result().unwrap();
+    assert_eq!(sample.key_expr().as_str(), "ltodo/status/executor/e2e-test");
+    assert_eq!(
+        sample.encoding().to_string(),
+        "application/protobuf;ltodo_msgs.ServiceStatus"
+    );
+    let status = msgs::ServiceStatus::decode(&*sample.payload().to_bytes()).unwrap();
+    assert_eq!(status.service, "executor");
+    assert_eq!(status.instance, "e2e-test");
+    assert_eq!(status.state, msgs::ServiceState::Ready as i32);
+    assert_eq!(status.version, env!("CARGO_PKG_VERSION"));
+    assert_eq!(
+        status.registry_digest,
+        executor_rs::registry::digest(executor_rs::registry::EMBEDDED_REGISTRY.as_bytes())
+    );
+    assert!(status.capabilities.contains(&"joint_move".to_string()));
+
+    let setpoints = client
+        .declare_subscriber(executor_rs::registry::KEY_SETPOINT)
+        .wait()
+        .unwrap();
+    let results = client
+        .declare_subscriber(executor_rs::registry::KEY_RESULT)
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+
+    let mut target = LEFT_HOME;
+    target[0] += 0.3;
+    let (ack, encoding) = command(
+        &client,
+        &msgs::MotionCommand {
+            header: None,
+            command_id: 1001,
+            primitive: Some(Primitive::JointMove(msgs::JointMove {
+                arm: Arm::Left as i32,
+                left: Some(msgs::JointVector {
+                    values: target.to_vec(),
+                }),
+                right: None,
+                speed_scale: 1.0,
+            })),
+        },
+    );
+    assert_eq!(encoding, "application/protobuf;ltodo_msgs.CommandAck");
+    assert!(ack.accepted, "{ack:?}");
+    assert_eq!(ack.command_id, 1001);
+
+    let mut received = Vec::new();
+    while received.len() < ack.planned_setpoints as usize {
+        let sample = setpoints
+            .recv_timeout(Duration::from_secs(5))
+            .unwrap()
+            .expect("setpoints keep coming");
+        received.push(msgs::JointSetpoint::decode(&*sample.payload().to_bytes()).unwrap());
+    }
+    for (k, s) in received.iter().enumerate() {
+        assert_eq!(s.command_id, 1001);
+        assert_eq!(s.index as usize, k);
+        assert_eq!(s.last, k + 1 == received.len());
+    }
+    assert_eq!(
+        received
+            .last()
+            .unwrap()
+            .left_position
+            .as_ref()
+            .unwrap()
+            .values,
+        target.to_vec()
+    );
+    let result = results
+        .recv_timeout(Duration::from_secs(5))
+        .unwrap()
+        .expect("a result");
+    let result = msgs::MotionResult::decode(&*result.payload().to_bytes()).unwrap();
+    assert_eq!(result.command_id, 1001);
+    assert_eq!(result.status, msgs::MotionStatus::Succeeded as i32);
+    assert_eq!(result.setpoints_sent, ack.planned_setpoints);
+
+    // A rejected command streams nothing.
+    let (ack, _) = command(
+        &client,
+        &msgs::MotionCommand {
+            header: None,
+            command_id: 1002,
+            primitive: Some(Primitive::JointMove(msgs::JointMove {
+                arm: Arm::Left as i32,
+                left: Some(msgs::JointVector {
+                    values: vec![0.0; 6],
+                }),
+                right: None,
+                speed_scale: 1.0,
+            })),
+        },
+    );
+    assert!(!ack.accepted);
+    assert_eq!(ack.error.unwrap().code, ErrorCode::WrongLength as i32);
+    assert!(setpoints
+        .recv_timeout(Duration::from_millis(300))
+        .unwrap()
+        .is_none());
+
+    // SIGTERM: clean exit with code 0, well within a second.
+    let mut executor = executor;
+    let pid = executor.0.id().to_string();
+    let stop = Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let code = loop {
+        if let Some(status) = executor.0.try_wait().unwrap() {
+            break status.code();
+        }
+        assert!(
+            stop.elapsed() < Duration::from_secs(2),
+            "the executor did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert_eq!(code, Some(0));
+    assert!(
+        stop.elapsed() < Duration::from_secs(1),
+        "{:?}",
+        stop.elapsed()
+    );
+
+    setpoints.undeclare().wait().unwrap();
+    results.undeclare().wait().unwrap();
+    client.close().wait().unwrap();
+    router.close().wait().unwrap();
+}

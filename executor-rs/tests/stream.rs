@@ -1,0 +1,279 @@
+//! The real-time loop against a recording sink: consecutive indices, `last` on the final
+//! setpoint, the target reached, absolute-deadline timing, and what cancel and e-stop do.
+
+use std::cell::RefCell;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use executor_rs::limits::{scaled_robot_limits, LEFT_HOME};
+use executor_rs::msgs::{self, motion_command::Primitive, Arm};
+use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink, StreamParams};
+use executor_rs::supervisor::{Decision, Motion, Outcome, Supervisor};
+use prost::Message;
+
+/// Streams spin-wait; running them one at a time keeps their timing honest on 2 cores.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const PERIOD: Duration = Duration::from_millis(2);
+
+#[derive(Default)]
+struct Recorder {
+    published: RefCell<Vec<(Instant, Vec<u8>)>>,
+}
+
+impl SetpointSink for Recorder {
+    type Payload = Vec<u8>;
+    fn prepare(&self, bytes: Vec<u8>) -> Vec<u8> {
+        bytes
+    }
+    fn publish(&self, payload: Vec<u8>) {
+        self.published.borrow_mut().push((Instant::now(), payload));
+    }
+}
+
+impl Recorder {
+    fn setpoints(&self) -> Vec<msgs::JointSetpoint> {
+        self.published
+            .borrow()
+            .iter()
+            .map(|(_, b)| msgs::JointSetpoint::decode(b.as_slice()).unwrap())
+            .collect()
+    }
+}
+
+/// A left-arm move of `delta` rad on ABB joints 1 and 4, planned at the test period.
+fn motion(delta: f64) -> Motion {
+    let mut supervisor = Supervisor::new(PERIOD.as_secs_f64());
+    let mut target = LEFT_HOME;
+    target[0] += delta;
+    target[4] -= delta;
+    let command = msgs::MotionCommand {
+        header: None,
+        command_id: 77,
+        primitive: Some(Primitive::JointMove(msgs::JointMove {
+            arm: Arm::Left as i32,
+            left: Some(msgs::JointVector {
+                values: target.to_vec(),
+            }),
+            right: None,
+            speed_scale: 1.0,
+        })),
+    };
+    match supervisor.handle(&command) {
+        Decision::Start { motion, .. } => motion,
+        other => panic!("{other:?}"),
+    }
+}
+
+fn params() -> StreamParams {
+    StreamParams {
+        period: PERIOD,
+        stop_limits: scaled_robot_limits(1.0),
+    }
+}
+
+fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
+    for (k, s) in setpoints.iter().enumerate() {
+        assert_eq!(s.index as usize, k, "indices are consecutive from 0");
+        assert_eq!(s.command_id, 77);
+        assert_eq!(s.left_position.as_ref().unwrap().values.len(), 7);
+        assert_eq!(s.right_position.as_ref().unwrap().values.len(), 7);
+        if k > 0 {
+            let previous = &setpoints[k - 1];
+            assert!(
+                s.time_from_start > previous.time_from_start,
+                "time increases at {k}"
+            );
+            assert_eq!(s.stamp_ns - previous.stamp_ns, PERIOD.as_nanos() as u64);
+        }
+        assert_eq!(
+            s.last,
+            k + 1 == setpoints.len(),
+            "only the final setpoint is last"
+        );
+    }
+}
+
+#[test]
+fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let motion = motion(0.2);
+    let recorder = Recorder::default();
+    let interrupt = Interrupt::default();
+    let report = stream(&motion, &recorder, &interrupt, &params());
+    assert_eq!(report.outcome, Outcome::Succeeded);
+    let setpoints = recorder.setpoints();
+    assert_eq!(setpoints.len(), motion.plan.setpoints.len());
+    assert_eq!(report.setpoints_sent as usize, setpoints.len());
+    check_sequence(&setpoints);
+    let last = setpoints.last().unwrap();
+    let target = motion.plan.last();
+    assert_eq!(
+        last.left_position.as_ref().unwrap().values,
+        target.position[..7].to_vec()
+    );
+    assert_eq!(last.time_from_start, motion.plan.duration);
+    assert_eq!(report.final_position, target.position);
+    assert_eq!(report.duration, motion.plan.duration);
+
+    // Deadlines are absolute, so the whole stream takes (n - 1) periods and never less.
+    let published = recorder.published.borrow();
+    let span = published.last().unwrap().0 - published[0].0;
+    let nominal = PERIOD * (published.len() as u32 - 1);
+    assert!(
+        span + Duration::from_micros(200) >= nominal,
+        "{span:?} < {nominal:?}"
+    );
+    assert!(
+        span <= nominal + Duration::from_millis(50),
+        "{span:?} >> {nominal:?}"
+    );
+    println!(
+        "{} setpoints, max lateness {:?}, mean {:?}",
+        published.len(),
+        report.max_lateness,
+        report.mean_lateness
+    );
+}
+
+fn interrupt_after(
+    interrupt: &Arc<Interrupt>,
+    kind: InterruptKind,
+    after: Duration,
+) -> std::thread::JoinHandle<Instant> {
+    let interrupt = interrupt.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(after);
+        let at = Instant::now();
+        interrupt.request(kind);
+        at
+    })
+}
+
+#[test]
+fn cancel_streams_a_jerk_limited_stop() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
+    // (a move too short to cruise is already braking as hard as a stop would).
+    let motion = motion(2.5);
+    let recorder = Recorder::default();
+    let interrupt = Arc::new(Interrupt::default());
+    let trigger = interrupt_after(
+        &interrupt,
+        InterruptKind::Cancel,
+        Duration::from_secs_f64(motion.plan.duration * 0.4),
+    );
+    let report = stream(&motion, &recorder, &interrupt, &params());
+    trigger.join().unwrap();
+    assert_eq!(report.outcome, Outcome::Cancelled);
+    let setpoints = recorder.setpoints();
+    check_sequence(&setpoints);
+    assert_eq!(report.setpoints_sent as usize, setpoints.len());
+    assert!(report.stop_planning.is_some());
+
+    // The stop ends at rest, short of the target, and never jumps in velocity.
+    let last = setpoints.last().unwrap();
+    assert!(last
+        .left_velocity
+        .as_ref()
+        .unwrap()
+        .values
+        .iter()
+        .all(|v| *v == 0.0));
+    let target = &motion.plan.last().position;
+    assert!(target[0] - last.left_position.as_ref().unwrap().values[0] > 0.1);
+    assert!(last.time_from_start < motion.plan.duration - 0.1);
+    let limits = scaled_robot_limits(1.0);
+    let dt = PERIOD.as_secs_f64();
+    for pair in setpoints.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        for i in 0..7 {
+            let dv = b.left_velocity.as_ref().unwrap().values[i]
+                - a.left_velocity.as_ref().unwrap().values[i];
+            assert!(
+                dv.abs() <= limits.acceleration[i] * dt * 1.0001 + 1e-9,
+                "velocity jump {dv} at {}",
+                b.index
+            );
+        }
+    }
+    assert_eq!(
+        report.final_position[..7],
+        last.left_position.as_ref().unwrap().values[..]
+    );
+    assert_eq!(report.duration, last.time_from_start);
+}
+
+#[test]
+fn estop_stops_publishing_at_once() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let motion = motion(1.0);
+    let recorder = Recorder::default();
+    let interrupt = Arc::new(Interrupt::default());
+    let trigger = interrupt_after(
+        &interrupt,
+        InterruptKind::EStop,
+        Duration::from_secs_f64(motion.plan.duration * 0.4),
+    );
+    let report = stream(&motion, &recorder, &interrupt, &params());
+    let estop_at = trigger.join().unwrap();
+    assert!(
+        matches!(report.outcome, Outcome::EStopped { .. }),
+        "{:?}",
+        report.outcome
+    );
+    let published = recorder.published.borrow();
+    let after = published.iter().filter(|(t, _)| *t > estop_at).count();
+    assert!(after <= 1, "{after} setpoints published after the e-stop");
+    drop(published);
+    let setpoints = recorder.setpoints();
+    check_sequence_without_last(&setpoints);
+    assert!(
+        setpoints.iter().all(|s| !s.last),
+        "an e-stopped stream has no final setpoint"
+    );
+    assert!(setpoints.len() < motion.plan.setpoints.len());
+    assert_eq!(
+        report.final_position[..7],
+        setpoints
+            .last()
+            .unwrap()
+            .left_position
+            .as_ref()
+            .unwrap()
+            .values[..]
+    );
+}
+
+fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
+    for (k, s) in setpoints.iter().enumerate() {
+        assert_eq!(s.index as usize, k);
+    }
+}
+
+#[test]
+fn an_interrupt_raised_before_the_start_is_honoured() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let motion = motion(0.2);
+    let recorder = Recorder::default();
+    let interrupt = Interrupt::default();
+    interrupt.request(InterruptKind::EStop);
+    interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
+    assert_eq!(interrupt.get(), InterruptKind::EStop);
+    let report = stream(&motion, &recorder, &interrupt, &params());
+    assert!(matches!(report.outcome, Outcome::EStopped { .. }));
+    assert_eq!(report.setpoints_sent, 0);
+    assert_eq!(report.final_position, motion.start.position);
+    assert!(recorder.published.borrow().is_empty());
+}
+
+#[test]
+fn a_shutdown_is_never_cleared() {
+    let interrupt = Interrupt::default();
+    interrupt.request(InterruptKind::Cancel);
+    interrupt.clear();
+    assert_eq!(interrupt.get(), InterruptKind::None);
+    interrupt.request(InterruptKind::Shutdown);
+    interrupt.clear();
+    assert_eq!(interrupt.get(), InterruptKind::Shutdown);
+}
