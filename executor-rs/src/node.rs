@@ -17,16 +17,20 @@
 //! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
 //! message name as schema (e.g. `application/protobuf;ltodo_msgs.CommandAck`). Replies are sent on
 //! the queryable's own key. Setpoints are published express (no batching) at priority
-//! `RealTime` with congestion control `Drop`, so a slow subscriber can never block the real-time
-//! thread; results and states use `Block`, so they are never dropped.
+//! `RealTime`. Every publisher uses congestion control `Block`, so nothing is dropped on the way
+//! to a subscriber that keeps up; the real-time thread never calls Zenoh itself: it hands each
+//! pre-encoded setpoint to the publisher thread through a bounded, pre-allocated queue
+//! (`try_send`, never blocking). Only if the network falls a whole queue behind
+//! ([`HANDOFF_CAPACITY`] setpoints) are setpoints dropped, counted and reported.
 //!
 //! Threads: Zenoh runs its own runtime; the command thread takes queries from a FIFO channel,
 //! decides, replies and hands accepted motions to the streaming thread (a plain `std::thread`,
 //! no async runtime) over a channel; cancel and e-stop reach it through a lock-free
-//! [`Interrupt`]. The status queryable answers from a Zenoh callback (it only encodes).
+//! [`Interrupt`]. The streaming thread hands setpoints, then the result and the robot state, in
+//! that order, to the publisher thread, which owns the Zenoh publishers. The status queryable answers from a Zenoh callback (it only encodes).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -97,13 +101,25 @@ fn lock(supervisor: &Mutex<Supervisor>) -> MutexGuard<'_, Supervisor> {
     supervisor.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// Publishes setpoints on Zenoh; counts failed puts instead of logging inside the loop.
-struct ZenohSink<'a> {
-    publisher: &'a Publisher<'static>,
-    failures: std::cell::Cell<u32>,
+/// Setpoints the publisher thread may fall behind before the real-time thread drops them: about
+/// four seconds at the default 4 ms period. The queue is allocated once, at start.
+pub const HANDOFF_CAPACITY: usize = 1024;
+
+/// What the streaming thread hands to the publisher thread, in publication order.
+enum Outgoing {
+    Setpoint(ZBytes),
+    Result(Vec<u8>),
+    State(Vec<u8>),
 }
 
-impl SetpointSink for ZenohSink<'_> {
+/// The real-time side of the hand-off: `try_send` into a bounded, pre-allocated queue, so the
+/// loop neither blocks nor allocates; a full queue drops the setpoint and counts it.
+struct HandoffSink<'a> {
+    tx: &'a SyncSender<Outgoing>,
+    dropped: std::cell::Cell<u32>,
+}
+
+impl SetpointSink for HandoffSink<'_> {
     type Payload = ZBytes;
 
     fn prepare(&self, bytes: Vec<u8>) -> ZBytes {
@@ -111,45 +127,67 @@ impl SetpointSink for ZenohSink<'_> {
     }
 
     fn publish(&self, payload: ZBytes) {
-        if self.publisher.put(payload).wait().is_err() {
-            self.failures.set(self.failures.get() + 1);
+        if self.tx.try_send(Outgoing::Setpoint(payload)).is_err() {
+            self.dropped.set(self.dropped.get() + 1);
         }
     }
 }
 
-/// Publishers owned by the streaming thread.
+/// Publishers, owned by the publisher thread.
 struct Outputs {
     setpoint: Publisher<'static>,
     result: Publisher<'static>,
     state: Publisher<'static>,
-    result_headers: HeaderSource,
-    state_headers: HeaderSource,
 }
 
-fn publish_state(outputs: &Outputs, supervisor: &Mutex<Supervisor>) {
-    let state = lock(supervisor).robot_state(outputs.state_headers.next());
-    if let Err(e) = outputs.state.put(state.encode_to_vec()).wait() {
-        tracing::warn!(error = %e, "could not publish RobotState");
+/// Header sequences of the streaming thread's messages.
+#[derive(Default)]
+struct Headers {
+    result: HeaderSource,
+    state: HeaderSource,
+}
+
+fn state_bytes(headers: &Headers, supervisor: &Mutex<Supervisor>) -> Vec<u8> {
+    lock(supervisor)
+        .robot_state(headers.state.next())
+        .encode_to_vec()
+}
+
+/// Publishes what the streaming thread hands over, in order, until the streaming thread exits.
+fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
+    for item in rx {
+        let (what, result) = match item {
+            Outgoing::Setpoint(p) => ("JointSetpoint", outputs.setpoint.put(p).wait()),
+            Outgoing::Result(b) => ("MotionResult", outputs.result.put(b).wait()),
+            Outgoing::State(b) => ("RobotState", outputs.state.put(b).wait()),
+        };
+        if let Err(e) = result {
+            tracing::warn!(error = %e, message = what, "could not publish");
+        }
     }
+    outputs
 }
 
 fn streaming_thread(
     jobs: Receiver<Motion>,
-    outputs: Outputs,
+    tx: SyncSender<Outgoing>,
     supervisor: Arc<Mutex<Supervisor>>,
     interrupt: Arc<Interrupt>,
     period: Duration,
-) -> Outputs {
+) {
     let params = StreamParams {
         period,
         stop_limits: scaled_robot_limits(1.0),
     };
+    let headers = Headers::default();
+    let _ = tx.send(Outgoing::State(state_bytes(&headers, &supervisor)));
     while let Ok(motion) = jobs.recv() {
-        let sink = ZenohSink {
-            publisher: &outputs.setpoint,
-            failures: std::cell::Cell::new(0),
+        let sink = HandoffSink {
+            tx: &tx,
+            dropped: std::cell::Cell::new(0),
         };
         let report = stream::stream(&motion, &sink, &interrupt, &params);
+        let dropped = sink.dropped.get();
         let outcome = match report.outcome.clone() {
             Outcome::EStopped { .. } => Outcome::EStopped {
                 reason: lock(&supervisor)
@@ -162,17 +200,17 @@ fn streaming_thread(
         lock(&supervisor).finish(report.command_id, &report.final_position);
         let (status, error) = outcome.to_status(report.command_id);
         let result = msgs::MotionResult {
-            header: Some(outputs.result_headers.next()),
+            header: Some(headers.result.next()),
             command_id: report.command_id,
             status: status as i32,
             error,
-            setpoints_sent: report.setpoints_sent,
+            setpoints_sent: report.setpoints_sent - dropped,
             duration: report.duration,
         };
-        if let Err(e) = outputs.result.put(result.encode_to_vec()).wait() {
-            tracing::error!(command_id = report.command_id, error = %e, "could not publish MotionResult");
-        }
-        publish_state(&outputs, &supervisor);
+        // Blocking sends: outside the real-time part, and they keep the result behind the last
+        // setpoint.
+        let _ = tx.send(Outgoing::Result(result.encode_to_vec()));
+        let _ = tx.send(Outgoing::State(state_bytes(&headers, &supervisor)));
         tracing::info!(
             command_id = report.command_id,
             primitive = motion.primitive,
@@ -183,11 +221,17 @@ fn streaming_thread(
             max_late_us = report.max_lateness.as_micros() as u64,
             mean_late_us = report.mean_lateness.as_micros() as u64,
             stop_planning_us = report.stop_planning.map(|d| d.as_micros() as u64),
-            failed_puts = sink.failures.get(),
+            dropped_setpoints = dropped,
             "motion finished"
         );
+        if dropped > 0 {
+            tracing::warn!(
+                command_id = report.command_id,
+                dropped,
+                "the network fell behind: setpoints were dropped"
+            );
+        }
     }
-    outputs
 }
 
 struct CommandContext {
@@ -326,13 +370,11 @@ pub fn run(
             .declare_publisher(key.to_string())
             .encoding(encoding);
         let builder = if realtime {
-            builder
-                .priority(Priority::RealTime)
-                .express(true)
-                .congestion_control(CongestionControl::Drop)
+            builder.priority(Priority::RealTime).express(true)
         } else {
-            builder.congestion_control(CongestionControl::Block)
+            builder
         };
+        let builder = builder.congestion_control(CongestionControl::Block);
         builder
             .wait()
             .map_err(|e| anyhow!("cannot declare publisher {key}: {e}"))
@@ -353,18 +395,20 @@ pub fn run(
             protobuf_encoding::<msgs::RobotState>(),
             false,
         )?,
-        result_headers: HeaderSource::default(),
-        state_headers: HeaderSource::default(),
     };
-    publish_state(&outputs, &supervisor);
 
+    let (out_tx, out_rx) = mpsc::sync_channel::<Outgoing>(HANDOFF_CAPACITY);
+    let publisher = std::thread::Builder::new()
+        .name("publisher".into())
+        .spawn(move || publisher_thread(out_rx, outputs))
+        .context("cannot start the publisher thread")?;
     let (job_tx, job_rx) = mpsc::channel::<Motion>();
     let streamer = {
         let supervisor = supervisor.clone();
         let interrupt = interrupt.clone();
         std::thread::Builder::new()
             .name("setpoint-stream".into())
-            .spawn(move || streaming_thread(job_rx, outputs, supervisor, interrupt, period))
+            .spawn(move || streaming_thread(job_rx, out_tx, supervisor, interrupt, period))
             .context("cannot start the streaming thread")?
     };
 
@@ -449,9 +493,12 @@ pub fn run(
     let command_queryable = commander
         .join()
         .map_err(|_| anyhow!("the command thread panicked"))?;
-    let outputs = streamer
+    streamer
         .join()
         .map_err(|_| anyhow!("the streaming thread panicked"))?;
+    let outputs = publisher
+        .join()
+        .map_err(|_| anyhow!("the publisher thread panicked"))?;
 
     let mut errors = Vec::new();
     let mut note = |what: &str, r: zenoh::Result<()>| {
