@@ -38,10 +38,18 @@ def machine() -> str:
     )
 
 
-def write_section(name: str, body: str, path: Path = RESULTS) -> None:
-    """Replace (or append) the section ``name`` with ``body``."""
-    text = path.read_text() if path.exists() else HEADER
+README = RESULTS.parent / "README.md"
+
+
+def write_section(name: str, body: str, path: Path = RESULTS, mirror: Path | None = README) -> None:
+    """Replace (or append) the section ``name`` with ``body`` in ``path``; also replace it in
+    ``mirror`` (the README's performance section) where that file carries the section's markers."""
     block = f"<!-- bench:{name} -->\n{body.rstrip()}\n\n_{machine()}_\n<!-- /bench:{name} -->"
     pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->.*?<!-- /bench:{re.escape(name)} -->", re.S)
+    text = path.read_text() if path.exists() else HEADER
     text = pattern.sub(lambda _m: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block
     path.write_text(text.rstrip() + "\n")
+    if mirror is not None and mirror.exists():
+        doc = mirror.read_text()
+        if pattern.search(doc):
+            mirror.write_text(pattern.sub(lambda _m: block, doc))

@@ -5,8 +5,8 @@ FROM ${BUILD_IMAGE} AS build
 WORKDIR /src
 COPY proto ./proto
 COPY executor-rs ./executor-rs
-WORKDIR /src/executor-rs
-RUN cargo build --release --locked
+COPY scripts/cxx-env.sh ./scripts/cxx-env.sh
+RUN . scripts/cxx-env.sh && cd executor-rs && cargo build --release --locked
 FROM ${BASE_IMAGE}
 COPY --from=build /src/executor-rs/target/release/executor-rs /usr/local/bin/executor-rs
 ENV LTODO_CONNECT=tcp/router:7447

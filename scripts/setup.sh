@@ -21,8 +21,7 @@ echo "setup: installing Python packages (editable, with dev extras)"
 .venv/bin/python -m ltodo_msgs
 
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
+source scripts/cxx-env.sh
 echo "setup: building executor-rs (release) in $CARGO_TARGET_DIR"
-# Cargo runs inside executor-rs/ so that its .cargo/config.toml (the C++ <format> shim ruckig needs
-# on GCC 12) applies.
 (cd executor-rs && cargo build --release --locked)
 echo "setup: done (executor: $CARGO_TARGET_DIR/release/executor-rs)"

@@ -5,6 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
+source scripts/cxx-env.sh
 echo "test: cargo test (executor-rs)"
 (cd executor-rs && cargo test --release --locked)
 echo "test: pytest"

@@ -5,6 +5,8 @@ ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo d
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
+ltodo bench NAME         run a benchmark and write its figures to BENCHMARKS.md (roundtrip, sim)
+ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 """
 
 from __future__ import annotations
@@ -182,13 +184,19 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
 
 
-BENCHMARKS = {"roundtrip": "benchmarks.roundtrip"}
+BENCHMARKS = {"roundtrip": "benchmarks.roundtrip", "sim": "services.simulator.bench"}
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     import importlib
 
     return importlib.import_module(BENCHMARKS[args.name]).main(args.rest)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from services.simulator.cli import main as sim_main
+
+    return sim_main(args.rest)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,10 +255,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=sorted(BENCHMARKS))
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("sim", help="simulator datasets and pictures", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="dataset | view | tiers, then their options")
+    p.set_defaults(func=cmd_sim)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["sim"]:  # its own parser, including its -h
+        from services.simulator.cli import main as sim_main
+
+        return sim_main(argv[1:])
     args = build_parser().parse_args(argv)
     if getattr(args, "listen", "unset") is None:
         args.listen = [f"tcp/127.0.0.1:{port_default()}"]

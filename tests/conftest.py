@@ -39,6 +39,22 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
+def _slow_enabled(config: pytest.Config) -> bool:
+    if os.environ.get("CI") or os.environ.get("LTODO_SLOW") == "1":
+        return True
+    return "slow" in (config.getoption("-m") or "")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """``@pytest.mark.slow`` tests run in CI (``CI`` set), with ``LTODO_SLOW=1`` or ``-m slow``."""
+    if _slow_enabled(config):
+        return
+    skip = pytest.mark.skip(reason="slow: set LTODO_SLOW=1 (CI does) or select -m slow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     """A Python Zenoh router on a free loopback port; yields its endpoint."""

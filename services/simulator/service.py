@@ -1,39 +1,369 @@
-"""Zenoh adapter of the simulator.
+"""Zenoh adapter of the simulator: the :class:`~services.simulator.world.World` on the bus.
 
-The pybullet world (robot, cables, camera, ground truth) is issue "Simulator service"; until it
-lands, this service joins the bus with its interface declared and answers every request with
-ERROR_CODE_UNSUPPORTED, so clients get a clear error instead of a timeout.
+| key | kind | what |
+|---|---|---|
+| ``ltodo/sim/scenario`` | queryable | load (or, with an empty name, reload) a scenario by name and seed |
+| ``ltodo/sim/capture`` | queryable | render the overhead camera: RGB8, DEPTH32F (m), SEG32 + CameraModel |
+| ``ltodo/sim/ground_truth`` | queryable | centrelines, pixels, visibility, crossings, knot types |
+| ``ltodo/sim/step`` | queryable | lockstep only: advance physics by ``steps`` fixed steps |
+| ``ltodo/sim/clock``, ``ltodo/sim/robot_state`` | publishers | after every advance of physics |
+| ``ltodo/executor/setpoint`` | subscriber | joint setpoints; in lockstep each advances one control period |
+| ``ltodo/executor/gripper`` | subscriber | OPEN / PINCH / CAGE at the arm's tool-centre point |
+
+In lockstep mode (the default) physics advances only on step requests and setpoints, so an episode
+is deterministic whatever the machine's speed; otherwise a thread runs physics at wall-clock pace.
+pybullet is not thread-safe and the bus runs each declaration's handler on its own thread: every
+handler holds the one world lock.
 """
 
 from __future__ import annotations
 
-from ltodo_msgs import camera_pb2, sim_pb2
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, sim_pb2
+from services.runtime.config import RuntimeConfig, setting
 from services.runtime.node import Service, ServiceContext
 from services.runtime.node import main as run_main
 from services.runtime.registry import Declaration
-from services.runtime.replies import unsupported
+from services.runtime.replies import error_reply
+from services.simulator.world import CameraModel, GraspError, PhysicsParams, ScenarioError, World
+from services.simulator.world.grasp import quat_from_matrix
+from services.simulator.world.scenarios import SCENARIOS
+from services.simulator.world.truth import GroundTruth
 
-ISSUE = "issue 3: simulator service"
+log = logging.getLogger(__name__)
+
+MAX_STEPS_PER_REQUEST = 25_000  # 100 s at 250 Hz: longer requests would block the bus for minutes
+E = common_pb2
+
+
+@dataclass
+class SimulatorConfig(RuntimeConfig):
+    """Settings of the simulator service."""
+
+    scenario: str = setting("overhand", "scenario loaded at start (empty: an empty table)")
+    seed: int = setting(0, "seed of the scenario loaded at start")
+    lockstep: bool = setting(True, "advance physics only on step requests and setpoints")
+    camera_width: int = setting(1032, "camera image width, pixels")
+    camera_height: int = setting(772, "camera image height, pixels")
+    physics_rate: float = setting(250.0, "physics steps per simulated second, Hz")
+    control_period: float = setting(0.004, "executor control period, s (one setpoint in lockstep)")
+
+
+def _vec3(v) -> common_pb2.Vector3:
+    return common_pb2.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _vec2(v) -> common_pb2.Vector2:
+    return common_pb2.Vector2(x=float(v[0]), y=float(v[1]))
+
+
+def camera_to_proto(cam: CameraModel) -> camera_pb2.CameraModel:
+    q = quat_from_matrix(cam.world_from_camera[:3, :3])
+    pose = common_pb2.Pose(
+        position=_vec3(cam.world_from_camera[:3, 3]),
+        orientation=common_pb2.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+    return camera_pb2.CameraModel(
+        width=cam.width,
+        height=cam.height,
+        fx=cam.fx,
+        fy=cam.fy,
+        cx=cam.cx,
+        cy=cam.cy,
+        world_from_camera=pose,
+        near=cam.near,
+        far=cam.far,
+    )
+
+
+def truth_to_proto(truth: GroundTruth, header: common_pb2.Header) -> sim_pb2.GroundTruth:
+    msg = sim_pb2.GroundTruth(header=header, scenario=truth.scenario, seed=truth.seed)
+    for c in truth.cables:
+        msg.cables.append(
+            sim_pb2.CableTruth(
+                cable_index=c.index,
+                centreline=[_vec3(p) for p in c.centreline],
+                pixels=[_vec2(p) for p in c.pixels],
+                visible=[bool(v) for v in c.visible],
+                endpoint_a=_vec2(c.endpoint_a),
+                endpoint_b=_vec2(c.endpoint_b),
+                knot_type=c.knot_type,
+                segment_id_base=c.segment_id_base,
+            )
+        )
+    for x in truth.crossings:
+        msg.crossings.append(
+            sim_pb2.CrossingTruth(
+                pixel=_vec2(x.pixel),
+                over_cable=x.over_cable,
+                over_segment=x.over_segment,
+                under_cable=x.under_cable,
+                under_segment=x.under_segment,
+                height_gap=x.height_gap,
+            )
+        )
+    return msg
 
 
 class Simulator(Service):
-    """Declares capture, scenario and step; capabilities stay empty until the world exists."""
+    """The pybullet world behind the simulator's keys."""
 
     name = "simulator"
+    config_class = SimulatorConfig
     declarations = [
         Declaration("ltodo/sim/capture", "queryable"),
         Declaration("ltodo/sim/scenario", "queryable"),
         Declaration("ltodo/sim/step", "queryable"),
+        Declaration("ltodo/sim/ground_truth", "queryable"),
+        Declaration("ltodo/sim/clock", "publisher"),
+        Declaration("ltodo/sim/robot_state", "publisher"),
+        Declaration("ltodo/executor/setpoint", "subscriber"),
+        Declaration("ltodo/executor/gripper", "subscriber"),
     ]
-    capabilities: list[str] = []
+    capabilities = ["capture", "scenarios", "lockstep", "ground_truth", "setpoints", "grippers"]
 
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.world: World | None = None
+        self.camera_error = ""
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._seq = 0
+        self._rtf = 0.0
+        self.loaded = threading.Event()
+
+    # --- setup ----------------------------------------------------------------------------------
     def run(self, ctx: ServiceContext) -> None:
-        ctx.queryable("ltodo/sim/capture", lambda _r: unsupported(camera_pb2.CaptureReply, "capture", ISSUE))
-        ctx.queryable(
-            "ltodo/sim/scenario",
-            lambda _r: unsupported(sim_pb2.ScenarioReply, "scenarios", ISSUE),
+        cfg: SimulatorConfig = ctx.cfg  # type: ignore[assignment]
+        self.cfg = cfg
+        self.ctx = ctx
+        substeps = cfg.control_period * cfg.physics_rate
+        if not cfg.physics_rate > 0 or abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+            raise ValueError(
+                f"control_period x physics_rate must be a whole number of steps, got {cfg.control_period} x "
+                f"{cfg.physics_rate}"
+            )
+        self.substeps = int(round(substeps))
+        try:
+            camera = CameraModel.overhead(cfg.camera_width, cfg.camera_height)
+        except ValueError as exc:
+            self.camera_error = f"camera misconfigured: {exc}"
+            log.error("%s", self.camera_error)
+            camera = CameraModel.overhead()
+        self.world = World(camera, PhysicsParams(rate=cfg.physics_rate))
+        self.clock_pub = ctx.publisher("ltodo/sim/clock")
+        self.state_pub = ctx.publisher("ltodo/sim/robot_state")
+        ctx.queryable("ltodo/sim/scenario", self.on_scenario)
+        ctx.queryable("ltodo/sim/capture", self.on_capture)
+        ctx.queryable("ltodo/sim/ground_truth", self.on_ground_truth)
+        ctx.queryable("ltodo/sim/step", self.on_step)
+        ctx.subscribe("ltodo/executor/setpoint", self.on_setpoint)
+        ctx.subscribe("ltodo/executor/gripper", self.on_gripper)
+        ctx.details.update({"lockstep": str(cfg.lockstep), "physics_rate": str(cfg.physics_rate)})
+        start = threading.Thread(target=self._initial_load, name="sim-load", daemon=True)
+        start.start()
+        self._threads.append(start)
+        if not cfg.lockstep:
+            loop = threading.Thread(target=self._free_run, name="sim-free-run", daemon=True)
+            loop.start()
+            self._threads.append(loop)
+
+    def _initial_load(self) -> None:
+        try:
+            if self.cfg.scenario:
+                with self.lock:
+                    info = self.world.load(self.cfg.scenario, self.cfg.seed)
+                    self.ctx.details["scenario"] = f"{info.name}/{info.seed}"
+        except ScenarioError as exc:
+            log.error("start scenario not loaded: %s", exc)
+        finally:
+            self.loaded.set()
+
+    def _free_run(self) -> None:
+        """Wall-clock pace: step in small batches, sleep the rest of each batch's sim time."""
+        self.loaded.wait()
+        batch = max(1, int(self.cfg.physics_rate / 50))
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            with self.lock:
+                self._advance(batch)
+            spare = batch / self.cfg.physics_rate - (time.monotonic() - t0)
+            if spare > 0:
+                self._stop.wait(spare)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5)
+        with self.lock:
+            if self.world is not None:
+                self.world.close()
+                self.world = None
+
+    # --- helpers --------------------------------------------------------------------------------
+    def _header(self, frame_id: str = "world") -> common_pb2.Header:
+        self._seq += 1
+        return common_pb2.Header(stamp_ns=self._sim_ns(), seq=self._seq, frame_id=frame_id)
+
+    def _sim_ns(self) -> int:
+        return int(round(self.world.steps * 1e9 / self.cfg.physics_rate))
+
+    def _clock(self) -> sim_pb2.SimClock:
+        return sim_pb2.SimClock(sim_time_ns=self._sim_ns(), step=self.world.steps, real_time_factor=self._rtf)
+
+    def _advance(self, steps: int) -> None:
+        """Step physics (lock held) and publish the clock and the robot state."""
+        t0 = time.perf_counter()
+        self.world.step(steps)
+        wall = time.perf_counter() - t0
+        if wall > 0:
+            self._rtf = steps / self.cfg.physics_rate / wall
+        self.clock_pub.put(self._clock())
+        self.state_pub.put(self._robot_state())
+
+    def _robot_state(self) -> motion_pb2.RobotState:
+        state = self.world.robot_state()
+        kinds = {"open": 0, "pinch": 1, "cage": 2}
+        msg = motion_pb2.RobotState(header=self._header("yumi_base"))
+        for arm in ("left", "right"):
+            s = state[arm]
+            getattr(msg, f"{arm}_position").values.extend(s["position"].tolist())
+            getattr(msg, f"{arm}_velocity").values.extend(s["velocity"].tolist())
+            g = getattr(msg, f"{arm}_gripper")
+            g.opening = s["opening"]
+            g.grasp = kinds[s["grasp"]]
+        return msg
+
+    # --- handlers -------------------------------------------------------------------------------
+    def on_scenario(self, req: sim_pb2.ScenarioRequest) -> sim_pb2.ScenarioReply:
+        with self.lock:
+            name = req.name or self.world.scenario
+            if not name:
+                return error_reply(
+                    sim_pb2.ScenarioReply, E.ERROR_CODE_MALFORMED, "no scenario name and none loaded"
+                )
+            if name not in SCENARIOS:
+                return error_reply(
+                    sim_pb2.ScenarioReply,
+                    E.ERROR_CODE_MALFORMED,
+                    f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}",
+                )
+            try:
+                info = self.world.load(name, req.seed)
+            except ScenarioError as exc:
+                return error_reply(sim_pb2.ScenarioReply, E.ERROR_CODE_INTERNAL, str(exc))
+            self.ctx.details["scenario"] = f"{info.name}/{info.seed}"
+            self.clock_pub.put(self._clock())
+            return sim_pb2.ScenarioReply(
+                name=info.name, seed=info.seed, cable_count=len(info.knot_types), knot_types=info.knot_types
+            )
+
+    def on_capture(self, req: camera_pb2.CaptureRequest) -> camera_pb2.CaptureReply:
+        if self.camera_error:
+            return error_reply(camera_pb2.CaptureReply, E.ERROR_CODE_BAD_IMAGE, self.camera_error)
+        with self.lock:
+            r = self.world.capture()
+            cam = self.world.camera
+            header = self._header("camera")
+        h, w = cam.height, cam.width
+        frame = camera_pb2.Frame(header=header, camera=camera_to_proto(cam))
+        frame.rgb.CopyFrom(
+            camera_pb2.Image(
+                header=header,
+                width=w,
+                height=h,
+                format=camera_pb2.PIXEL_FORMAT_RGB8,
+                step=3 * w,
+                data=r.rgb.tobytes(),
+            )
         )
-        ctx.queryable("ltodo/sim/step", lambda _r: unsupported(sim_pb2.StepReply, "lockstep", ISSUE))
+        if req.with_depth:
+            frame.depth.CopyFrom(
+                camera_pb2.Image(
+                    header=header, width=w, height=h, format=camera_pb2.PIXEL_FORMAT_DEPTH32F, step=4 * w,
+                    data=r.depth.astype("<f4").tobytes(),
+                )
+            )  # fmt: skip
+        if req.with_segmentation:
+            frame.segmentation.CopyFrom(
+                camera_pb2.Image(
+                    header=header, width=w, height=h, format=camera_pb2.PIXEL_FORMAT_SEG32, step=4 * w,
+                    data=r.segmentation.astype("<i4").tobytes(),
+                )
+            )  # fmt: skip
+        return camera_pb2.CaptureReply(frame=frame)
+
+    def on_ground_truth(self, _req: sim_pb2.GroundTruthRequest) -> sim_pb2.GroundTruthReply:
+        if self.camera_error:
+            return error_reply(sim_pb2.GroundTruthReply, E.ERROR_CODE_BAD_IMAGE, self.camera_error)
+        with self.lock:
+            truth = self.world.ground_truth()
+            return sim_pb2.GroundTruthReply(truth=truth_to_proto(truth, self._header()))
+
+    def on_step(self, req: sim_pb2.StepRequest) -> sim_pb2.StepReply:
+        if not self.cfg.lockstep:
+            return error_reply(
+                sim_pb2.StepReply, E.ERROR_CODE_UNSUPPORTED, "not in lockstep mode: physics runs freely"
+            )
+        if req.steps > MAX_STEPS_PER_REQUEST:
+            return error_reply(
+                sim_pb2.StepReply,
+                E.ERROR_CODE_MALFORMED,
+                f"at most {MAX_STEPS_PER_REQUEST} steps per request, got {req.steps}",
+            )
+        with self.lock:
+            if req.steps:
+                self._advance(req.steps)
+            return sim_pb2.StepReply(clock=self._clock())
+
+    def on_setpoint(self, msg: motion_pb2.JointSetpoint, _key: str) -> None:
+        left = list(msg.left_position.values) or None
+        right = list(msg.right_position.values) or None
+        with self.lock:
+            try:
+                self.world.set_joint_targets(left, right)
+            except ValueError as exc:
+                log.warning("setpoint %d of command %d ignored: %s", msg.index, msg.command_id, exc)
+                return
+            if self.cfg.lockstep:
+                self._advance(self.substeps)
+
+    def on_gripper(self, msg: motion_pb2.GripperCommand, _key: str) -> None:
+        arms = {
+            motion_pb2.ARM_LEFT: ["left"],
+            motion_pb2.ARM_RIGHT: ["right"],
+            motion_pb2.ARM_BOTH: ["left", "right"],
+        }
+        if msg.arm not in arms:
+            log.warning("gripper command %d ignored: arm unspecified", msg.command_id)
+            return
+        with self.lock:
+            for arm in arms[msg.arm]:
+                self._gripper(arm, msg.action)
+
+    def _gripper(self, arm: str, action: int) -> None:
+        w = self.world
+        if action == motion_pb2.GRIPPER_ACTION_OPEN:
+            w.release(arm)
+            w.robot.set_fingers(arm, 0.025)
+            return
+        kind = {motion_pb2.GRIPPER_ACTION_PINCH: "pinch", motion_pb2.GRIPPER_ACTION_CAGE: "cage"}.get(action)
+        if kind is None:
+            log.warning("gripper action %d ignored", action)
+            return
+        w.release(arm)
+        radius = 0.005
+        try:
+            g = w.grasp(arm, kind)
+            radius = w.cables[g.cable].params.radius
+        except GraspError as exc:
+            log.info("%s gripper closed on nothing: %s", arm, exc)
+            radius = 0.0
+        w.robot.set_fingers(arm, radius if kind == "pinch" else radius + 0.003)
 
 
 def main() -> int:
