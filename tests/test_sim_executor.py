@@ -1,0 +1,100 @@
+"""Simulator and executor as separate processes on a real router, in lockstep.
+
+The executor's setpoints drive the simulated YuMi: physics advances exactly one control period per
+setpoint, and the simulated arms end where the move was commanded."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from ltodo import yumi
+from ltodo_msgs import health_pb2, motion_pb2, sim_pb2
+from services.executor_client import ExecutorClient
+from services.runtime.bus import BusError
+from tests.conftest import REPO, stop_process
+
+pytestmark = pytest.mark.usefixtures("executor")
+
+
+@pytest.fixture
+def simulator(router):
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.simulator",
+            "--connect",
+            router,
+            "--instance",
+            "sim-test",
+            "--scenario",
+            "",
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        yield proc
+    finally:
+        stop_process(proc)
+
+
+def _wait_ready(bus, key, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            (s,) = bus.query(key, None, health_pb2.ServiceStatus, timeout=1.0)
+            if s.state == health_pb2.SERVICE_STATE_READY:
+                return s
+        except BusError:
+            pass
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{key} not ready")
+        time.sleep(0.2)
+
+
+def test_setpoints_drive_the_simulated_robot_in_lockstep(bus, simulator):
+    _wait_ready(bus, "ltodo/status/simulator/sim-test")
+    latest: dict[str, object] = {}
+    lock = threading.Lock()
+
+    def keep(name):
+        def cb(msg, _key):
+            with lock:
+                latest[name] = msg
+
+        return cb
+
+    bus.subscribe("ltodo/sim/robot_state", motion_pb2.RobotState, keep("state"))
+    (before,) = bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=1), sim_pb2.StepReply)
+    assert not before.error.code, before.error.message
+    client = ExecutorClient(bus)
+    (left,) = yumi.random_targets(np.random.default_rng(11), 1, fraction=0.15)
+    cmd = motion_pb2.MotionCommand(
+        joint_move=motion_pb2.JointMove(arm=motion_pb2.ARM_LEFT, left=motion_pb2.JointVector(values=left))
+    )
+    motion = client.run(cmd)
+    assert motion.ack.accepted, motion.ack.error.message
+    assert motion.result.status == motion_pb2.MOTION_STATUS_SUCCEEDED
+    n = motion.result.setpoints_sent
+    # the simulator consumed every setpoint: its clock moved by exactly n control periods
+    deadline = time.monotonic() + 10
+    while True:
+        (after,) = bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=1), sim_pb2.StepReply)
+        if after.clock.step - before.clock.step >= n + 1 or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert after.clock.step - before.clock.step == n + 1
+    # let the position controllers settle, then the arm is where it was sent
+    bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=250), sim_pb2.StepReply)
+    time.sleep(0.3)
+    with lock:
+        state = latest["state"]
+    np.testing.assert_allclose(state.left_position.values, left, atol=0.02)
