@@ -1,6 +1,6 @@
 """Zenoh adapter of the policy: runs episodes on request.
 
-Until the simulator, perception and topology land, the only task is ``motion-check``: home both
+Until perception, topology and the primitives land, the only task is ``motion-check``: home both
 arms, move them through a few seeded random joint targets, home again, and report what the executor
 streamed. It is the smallest honest loop through the real stack (policy -> executor -> setpoints),
 not an untangling episode; ``untangle`` answers ERROR_CODE_UNSUPPORTED until issues 3-6 land.
@@ -103,7 +103,7 @@ class Policy(Service):
             self.status.put(status)
         status.outcome = policy_pb2.EPISODE_OUTCOME_SUCCEEDED
         status.details.add(key="setpoints", value=str(total_setpoints))
-        status.details.add(key="task", value="motion-check (no simulator yet)")
+        status.details.add(key="task", value="motion-check (joint moves only, no cable manipulation yet)")
         self.status.put(status)
         return status
 
