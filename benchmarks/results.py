@@ -32,8 +32,10 @@ def machine() -> str:
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
+        f"load average {load} (other work on the machine slows the figures), "
         f"Python {platform.python_version()}, commit {commit}"
     )
 
