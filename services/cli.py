@@ -7,6 +7,7 @@ ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
 ltodo bench NAME         run a benchmark and write its figures to BENCHMARKS.md (roundtrip, sim)
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
+ltodo topology --input FILE.json [--json]   crossings, cancellation, knots, exact knot type
 """
 
 from __future__ import annotations
@@ -264,10 +265,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["sim"]:  # its own parser, including its -h
+    if argv[:1] == ["sim"]:  # own parsers, including their -h
         from services.simulator.cli import main as sim_main
 
         return sim_main(argv[1:])
+    if argv[:1] == ["topology"]:
+        from services.topology.cli import main as topology_main
+
+        return topology_main(argv[1:])
     args = build_parser().parse_args(argv)
     if getattr(args, "listen", "unset") is None:
         args.listen = [f"tcp/127.0.0.1:{port_default()}"]

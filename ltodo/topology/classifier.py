@@ -1,0 +1,204 @@
+"""Over/under classifier: a small CNN on a heading-aligned crop around each crossing visit (not trained).
+
+Design (handloom-notes section 3, made small for CPU):
+
+* **Input** (:func:`visit_crops`): a ``size x size`` crop (32 px at ``scale`` 1.0) centred on the
+  crossing, rotated so that *this visit's* strand runs along +x. Over/under does not depend on the
+  direction of travel, so the angle is folded into ``[-90, 90)`` degrees: headings ``h`` and ``-h``
+  give the same crop. Channels: (0) grey level of the image in ``[0, 1]``; (1) this visit's piece
+  of trace (within ``trace_reach`` crop pixels of arc length either side, so a loop coming back
+  through the crop is not drawn) 1 px wide, dilated to 3 px; (2) a
+  Gaussian (``sigma`` 1.5 px) marking the crossing point. The model is thus asked "is the strand
+  drawn in channel 1 the top one at the marked point?".
+* **Model** (:class:`OverUnderNet`): three conv3x3-BN-ReLU-maxpool blocks (16, 32, 64 channels),
+  global average pooling, one linear logit. About 25 k parameters.
+* **Output**: ``p_over = sigmoid(logit / temperature)``, with the temperature fitted on held-out
+  data (:func:`ltodo.topology.calibration.fit_temperature`) so the crossing correction gets
+  calibrated probabilities.
+
+:class:`CnnClassifier` implements :class:`~ltodo.topology.cable_state.OverUnderClassifier`.
+Weights are saved with :meth:`CnnClassifier.save` (state dict, temperature and crop parameters in
+one ``torch.save`` file); none are trained yet, so the topology service runs without a classifier.
+Training data would come from the simulator's ground-truth crossings (z order at each crossing).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ltodo.topology.trace_crossings import TraceVisit
+
+
+@dataclass(frozen=True)
+class CropParameters:
+    """Crop geometry.
+
+    Attributes:
+        size: crop side in crop pixels (32).
+        scale: image pixels per crop pixel (1.0: a 32 px window, about three cable widths).
+        trace_reach: arc length of trace drawn on either side of the visit, crop pixels (the
+            crop's half-width: the strand reaches the crop's edge).
+        sigma: width of the crossing marker, crop pixels.
+    """
+
+    size: int = 32
+    scale: float = 1.0
+    trace_reach: float = 16.0
+    sigma: float = 1.5
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img[..., :3].mean(axis=2) if img.shape[2] >= 3 else img[..., 0]
+    if img.ndim != 2:
+        raise ValueError(f"image must have shape (H, W) or (H, W, C), got {np.asarray(image).shape}")
+    img = img.astype(np.float32)
+    return img / 255.0 if np.asarray(image).dtype == np.uint8 else img
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    h, w = img.shape
+    x0 = np.floor(x).astype(int)
+    y0 = np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    out = np.zeros(x.shape, dtype=np.float32)
+    for dy, wy in ((0, 1 - fy), (1, fy)):
+        for dx, wx in ((0, 1 - fx), (1, fx)):
+            xi, yi = x0 + dx, y0 + dy
+            ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+            vals = np.zeros(x.shape, dtype=np.float32)
+            vals[ok] = img[yi[ok], xi[ok]]
+            out += (wx * wy * vals).astype(np.float32)
+    return out
+
+
+def folded_angle(heading: Sequence[float]) -> float:
+    """The heading's angle folded into ``[-pi/2, pi/2)`` (travel direction does not matter)."""
+    a = math.atan2(heading[1], heading[0])
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+def visit_crops(
+    image: np.ndarray | None,
+    trace: np.ndarray,
+    visits: Sequence[TraceVisit],
+    params: CropParameters | None = None,
+) -> np.ndarray:
+    """The classifier's input for each visit: ``(len(visits), 3, size, size)`` float32.
+
+    Args:
+        image: ``(H, W)`` or ``(H, W, C)`` image (uint8 scaled to ``[0, 1]``); ``None`` leaves the
+            image channel zero.
+        trace: the visits' ``(N, 2)`` pixel trace.
+        visits: crossing visits on that trace (``index``, ``xy``, ``heading``).
+    """
+    p = params or CropParameters()
+    pts = np.asarray(trace, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        raise ValueError(f"trace must have shape (N >= 2, 2), got {pts.shape}")
+    grey = None if image is None else _grey(image)
+    g_lo, g_hi = (0.0, 0.0) if grey is None else (float(grey.min()), float(grey.max()))
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    s = p.size
+    half = (s - 1) / 2.0
+    u, v = np.meshgrid(np.arange(s) - half, np.arange(s) - half)  # u along the strand, v across
+    marker = np.exp(-(u**2 + v**2) / (2 * p.sigma**2)).astype(np.float32)
+    out = np.zeros((len(visits), 3, s, s), dtype=np.float32)
+    for k, vis in enumerate(visits):
+        a = folded_angle(vis.heading)
+        c, sn = math.cos(a), math.sin(a)
+        cx, cy = vis.xy
+        if grey is not None:
+            x = cx + p.scale * (c * u - sn * v)
+            y = cy + p.scale * (sn * u + c * v)
+            out[k, 0] = np.clip(_bilinear(grey, x, y), g_lo, g_hi)  # no float32 round-off overshoot
+        reach = p.trace_reach * p.scale
+        t0, t1 = max(vis.arc - reach, 0.0), min(vis.arc + reach, float(arc[-1]))
+        t = np.linspace(t0, t1, max(int((t1 - t0) / (0.5 * p.scale)) + 2, 2))
+        dense = np.stack([np.interp(t, arc, pts[:, 0]), np.interp(t, arc, pts[:, 1])], axis=1)
+        rel = (dense - (cx, cy)) / p.scale
+        cu = c * rel[:, 0] + sn * rel[:, 1] + half
+        cv = -sn * rel[:, 0] + c * rel[:, 1] + half
+        iu, iv = np.round(cu).astype(int), np.round(cv).astype(int)
+        ok = (iu >= 0) & (iu < s) & (iv >= 0) & (iv < s)
+        line = np.zeros((s + 2, s + 2), dtype=np.float32)
+        line[iv[ok] + 1, iu[ok] + 1] = 1.0
+        grown = np.zeros((s, s), dtype=np.float32)
+        for dy in range(3):
+            for dx in range(3):
+                grown = np.maximum(grown, line[dy : dy + s, dx : dx + s])
+        out[k, 1] = grown
+        out[k, 2] = marker
+    return out
+
+
+class OverUnderNet(nn.Module):
+    """Three conv blocks, global average pooling, one logit (positive: this visit is over)."""
+
+    def __init__(self, width: int = 16) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        cin = 3
+        for cout in (width, 2 * width, 4 * width):
+            layers += [
+                nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+                nn.BatchNorm2d(cout),
+                nn.ReLU(),
+                nn.MaxPool2d(2),
+            ]
+            cin = cout
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Linear(cin, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, S, S)`` crops to ``(B,)`` logits."""
+        return self.head(self.features(x).mean(dim=(2, 3))).squeeze(1)
+
+
+class CnnClassifier:
+    """:class:`OverUnderNet` behind the ``OverUnderClassifier`` interface, with a temperature."""
+
+    def __init__(
+        self, net: OverUnderNet, temperature: float = 1.0, crop: CropParameters | None = None
+    ) -> None:
+        if not temperature > 0:
+            raise ValueError(f"temperature must be positive, got {temperature}")
+        self.net = net.eval()
+        self.temperature = float(temperature)
+        self.crop = crop or CropParameters()
+
+    def logits(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
+        """Raw logits per visit (what :func:`~ltodo.topology.calibration.fit_temperature` takes)."""
+        if not visits:
+            return np.zeros(0)
+        x = torch.from_numpy(visit_crops(image, trace, visits, self.crop))
+        with torch.no_grad():
+            return self.net(x).double().numpy()
+
+    def p_over(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
+        """Calibrated probability that each visit is over."""
+        z = self.logits(image, trace, visits) / self.temperature
+        return 1.0 / (1.0 + np.exp(-z))
+
+    def save(self, path: str | Path) -> None:
+        """Weights, temperature and crop parameters in one file."""
+        torch.save(
+            {"state_dict": self.net.state_dict(), "temperature": self.temperature, "crop": asdict(self.crop)},
+            str(path),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> CnnClassifier:
+        """A classifier saved by :meth:`save`; raises ``FileNotFoundError`` if there are no weights."""
+        blob = torch.load(str(path), map_location="cpu", weights_only=True)
+        net = OverUnderNet()
+        net.load_state_dict(blob["state_dict"])
+        return cls(net, float(blob["temperature"]), CropParameters(**blob["crop"]))

@@ -1,0 +1,81 @@
+"""The (untrained) over/under CNN: crops, shapes, invariances, calibration hook, save/load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from ltodo.topology.cable_state import analyze_traces  # noqa: E402
+from ltodo.topology.classifier import (  # noqa: E402
+    CnnClassifier,
+    CropParameters,
+    OverUnderNet,
+    folded_angle,
+    visit_crops,
+)
+from ltodo.topology.trace_crossings import crossings_from_trace  # noqa: E402
+
+X = np.array([[10.0, 10.0], [54.0, 54.0], [54.0, 10.0], [10.0, 54.0]])
+
+
+def image() -> np.ndarray:
+    img = np.zeros((64, 64, 3), dtype=np.uint8)
+    img[30:34, :] = 255  # a horizontal strand
+    return img
+
+
+def test_crops_have_three_channels_and_mark_the_crossing():
+    visits = crossings_from_trace(X)
+    crops = visit_crops(image(), X, visits)
+    assert crops.shape == (2, 3, 32, 32) and crops.dtype == np.float32
+    assert crops[:, 2].max() == pytest.approx(np.exp(-0.5 / (2 * 1.5**2)), rel=1e-5)
+    assert crops[:, 2, 15:17, 15:17].min() == crops[:, 2].max()
+    # the visit's own strand runs along +x in channel 1: the middle rows hold it
+    assert crops[0, 1, 14:18, :].sum() > 0.8 * crops[0, 1].sum()
+    assert crops[:, 0].min() >= 0.0 and crops[:, 0].max() <= 1.0
+
+
+def test_travel_direction_does_not_change_the_crop():
+    visits = crossings_from_trace(X)
+    back = crossings_from_trace(X[::-1])
+    a = visit_crops(image(), X, visits)
+    b = visit_crops(image(), X[::-1], back)
+    assert np.allclose(a[:, 0], b[::-1, 0], atol=1e-5)
+    assert folded_angle((1.0, 0.0)) == folded_angle((-1.0, 0.0)) == 0.0
+
+
+def test_no_image_leaves_the_image_channel_empty():
+    crops = visit_crops(None, X, crossings_from_trace(X), CropParameters(size=16))
+    assert crops.shape == (2, 3, 16, 16) and not crops[:, 0].any()
+
+
+def test_untrained_net_gives_probabilities_and_the_temperature_applies():
+    torch.manual_seed(0)
+    clf = CnnClassifier(OverUnderNet(), temperature=1.0)
+    visits = crossings_from_trace(X)
+    p = clf.p_over(image(), X, visits)
+    z = clf.logits(image(), X, visits)
+    assert p.shape == (2,) and np.all((p > 0) & (p < 1))
+    hot = CnnClassifier(clf.net, temperature=4.0).p_over(image(), X, visits)
+    assert np.allclose(hot, 1 / (1 + np.exp(-z / 4)))
+    assert clf.p_over(image(), X, []).shape == (0,)
+    with pytest.raises(ValueError, match="positive"):
+        CnnClassifier(clf.net, temperature=0.0)
+
+
+def test_save_and_load(tmp_path):
+    torch.manual_seed(1)
+    clf = CnnClassifier(OverUnderNet(), temperature=2.5, crop=CropParameters(size=24))
+    clf.save(tmp_path / "ou.pt")
+    back = CnnClassifier.load(tmp_path / "ou.pt")
+    assert back.temperature == 2.5 and back.crop.size == 24
+    visits = crossings_from_trace(X)
+    assert np.allclose(back.p_over(image(), X, visits), clf.p_over(image(), X, visits))
+
+
+def test_plugs_into_the_pipeline():
+    torch.manual_seed(2)
+    state = analyze_traces([X], CnnClassifier(OverUnderNet()), image=image())
+    assert len(state.crossings) == 2 and state.analysis.verdict.knot_type == "0_1"
