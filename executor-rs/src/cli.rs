@@ -1,4 +1,4 @@
-//! Command-line interface: `executor-rs run | plan | codec`.
+//! Command-line interface: `executor-rs run | plan | codec | bench`.
 //!
 //! Exit codes: 0 success; 1 runtime failure (e.g. no Zenoh router reachable); 2 bad input or
 //! usage (bad flags, a bad plan request, an unknown vector type); 3 the key registry does not
@@ -11,7 +11,8 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 use crate::config::{LogFormat, NodeConfig, Overrides};
-use crate::{codec, node, plan_json, planner, registry};
+use crate::supervisor::RobotModel;
+use crate::{bench, codec, node, plan_json, planner, registry};
 
 /// Exit code for bad input or usage.
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -49,6 +50,9 @@ pub enum Command {
         #[arg(long = "out")]
         output: PathBuf,
     },
+    /// Measure planning time per primitive and the setpoint loop's jitter; prints JSON on
+    /// stdout and a markdown table on stderr.
+    Bench(bench::BenchArgs),
 }
 
 /// Flags of `run`; each overrides the matching `LTODO_*` variable.
@@ -66,6 +70,10 @@ pub struct RunArgs {
     /// Registry file to check against (default: the copy embedded at build time).
     #[arg(long)]
     pub registry: Option<PathBuf>,
+    /// Robot description for kinematics and collisions (default: the embedded
+    /// assets/yumi/yumi.urdf).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
     /// Log line format.
     #[arg(long, value_enum)]
     pub log_format: Option<LogFormat>,
@@ -94,6 +102,7 @@ fn run(args: RunArgs) -> ExitCode {
         control_period_ms: args.control_period_ms,
         instance: args.instance,
         registry: args.registry,
+        urdf: args.urdf,
         log_format: args.log_format,
         log_level: args.log_level,
     };
@@ -111,6 +120,10 @@ fn run(args: RunArgs) -> ExitCode {
         instance = %config.instance,
         registry = %config
             .registry
+            .as_ref()
+            .map_or_else(|| "embedded".to_string(), |p| p.display().to_string()),
+        urdf = %config
+            .urdf
             .as_ref()
             .map_or_else(|| "embedded".to_string(), |p| p.display().to_string()),
         log_format = ?config.log_format,
@@ -145,6 +158,23 @@ fn run(args: RunArgs) -> ExitCode {
         tracing::warn!(keys = ?future, "the registry lists executor keys this build does not serve yet");
     }
 
+    let model = match &config.urdf {
+        None => Ok(RobotModel::embedded()),
+        Some(path) => RobotModel::from_urdf_file(path),
+    };
+    let model = match model {
+        Ok(model) => model,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot load the robot description");
+            eprintln!("executor-rs: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    tracing::info!(
+        collision_pairs = model.collision.pair_count(),
+        "robot model loaded"
+    );
+
     let (tx, rx) = std::sync::mpsc::channel();
     if let Err(e) = ctrlc::set_handler(move || {
         let _ = tx.send(());
@@ -152,7 +182,7 @@ fn run(args: RunArgs) -> ExitCode {
         eprintln!("executor-rs: cannot install the signal handler: {e}");
         return ExitCode::from(EXIT_FAILURE);
     }
-    match node::run(&config, &loaded, rx) {
+    match node::run(&config, &loaded, model, rx) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!(error = %format!("{e:#}"), "executor failed");
@@ -225,5 +255,6 @@ pub fn main_with(cli: Cli) -> ExitCode {
         Command::Run(args) => run(args),
         Command::Plan { request } => plan(&request),
         Command::Codec { input, output } => codec(&input, &output),
+        Command::Bench(args) => bench::main(&args),
     }
 }

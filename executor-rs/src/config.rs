@@ -7,6 +7,7 @@
 //! | control period, milliseconds | 4 (YuMi EGM rate, 250 Hz) | `LTODO_CONTROL_PERIOD_MS` | `--control-period-ms` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
+//! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |
 //! | log format | `text` | `LTODO_LOG_FORMAT` | `--log-format` |
 //! | log level | `info` | `LTODO_LOG_LEVEL` | `--log-level` |
 
@@ -59,6 +60,9 @@ pub struct NodeConfig {
     pub instance: String,
     /// Registry file to check against; `None` means the copy embedded at build time.
     pub registry: Option<PathBuf>,
+    /// Robot description (URDF) for kinematics and collisions; `None` means the embedded
+    /// `assets/yumi/yumi.urdf`.
+    pub urdf: Option<PathBuf>,
     /// Log line format.
     pub log_format: LogFormat,
     /// Most verbose level logged: error, warn, info, debug or trace.
@@ -72,6 +76,7 @@ impl Default for NodeConfig {
             control_period_ms: DEFAULT_CONTROL_PERIOD_MS,
             instance: format!("executor-{}", std::process::id()),
             registry: None,
+            urdf: None,
             log_format: LogFormat::Text,
             log_level: "info".to_string(),
         }
@@ -89,6 +94,8 @@ pub struct Overrides {
     pub instance: Option<String>,
     /// `--registry`.
     pub registry: Option<PathBuf>,
+    /// `--urdf`.
+    pub urdf: Option<PathBuf>,
     /// `--log-format`.
     pub log_format: Option<LogFormat>,
     /// `--log-level`.
@@ -155,6 +162,11 @@ impl NodeConfig {
                 config.registry = Some(PathBuf::from(value));
             }
         }
+        if let Some(value) = env("LTODO_URDF") {
+            if !value.is_empty() {
+                config.urdf = Some(PathBuf::from(value));
+            }
+        }
         if let Some(value) = env("LTODO_LOG_FORMAT") {
             config.log_format = value
                 .parse()
@@ -185,6 +197,9 @@ impl NodeConfig {
         }
         if let Some(value) = &overrides.registry {
             config.registry = Some(value.clone());
+        }
+        if let Some(value) = &overrides.urdf {
+            config.urdf = Some(value.clone());
         }
         if let Some(value) = overrides.log_format {
             config.log_format = value;

@@ -1,5 +1,6 @@
-//! The LTODO motion executor for the ABB YuMi: plans jerk-limited joint motions with Ruckig and
-//! streams them as setpoints over Zenoh.
+//! The LTODO motion executor for the ABB YuMi: plans jerk-limited joint motions and manipulation
+//! primitives with Ruckig, checks them for reachability, limits and collisions, and streams them
+//! as setpoints (and gripper commands) over Zenoh.
 //!
 //! Planning is kept apart from the node, so everything that decides is testable offline:
 //!
@@ -7,22 +8,31 @@
 //! - [`registry`]: the key registry and the start-up check of the executor's declarations;
 //! - [`limits`]: YuMi joint limits (chain order ABB 1, 2, 7, 3, 4, 5, 6) and home;
 //! - [`planner`]: pure state-to-state Ruckig planning and sampling;
+//! - [`kinematics`]: FK of both arms from the URDF (`k`), limit-respecting damped least-squares IK;
+//! - [`collision`]: table, arm-arm and self collision checks of sampled paths (Rapier's parry);
+//! - [`primitives`]: validation and expansion of the manipulation primitives into Ruckig
+//!   segments and gripper events, checked before anything moves;
 //! - [`validate`]: command checks, each mapped to an `ErrorCode`;
 //! - [`supervisor`]: the decision state machine (busy, e-stop latch, commanded state);
 //! - [`stream`]: the real-time setpoint loop, generic over its sink;
 //! - [`node`]: Zenoh session, declarations and threads;
 //! - [`config`]: the node's layered configuration;
-//! - [`codec`], [`plan_json`], [`cli`]: the `codec`, `plan` and `run` subcommands.
+//! - [`codec`], [`plan_json`], [`bench`], [`cli`]: the `codec`, `plan`, `bench` and `run`
+//!   subcommands.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod cli;
 pub mod codec;
+pub mod collision;
 pub mod config;
+pub mod kinematics;
 pub mod limits;
 pub mod msgs;
 pub mod node;
 pub mod plan_json;
 pub mod planner;
+pub mod primitives;
 pub mod registry;
 pub mod stream;
 pub mod supervisor;

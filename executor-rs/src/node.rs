@@ -11,6 +11,7 @@
 //! | `ltodo/executor/setpoint` | publisher | `JointSetpoint`, one per control period |
 //! | `ltodo/executor/result` | publisher | `MotionResult`, once per accepted motion |
 //! | `ltodo/executor/state` | publisher | `RobotState`, at start and after each motion |
+//! | `ltodo/executor/gripper` | publisher | `GripperCommand`, in stream order with the setpoints |
 //! | `ltodo/status/executor/<instance>` | queryable | `StatusRequest` -> `ServiceStatus` |
 //! | `ltodo/alive/executor/<instance>` | liveliness token | - |
 //!
@@ -47,7 +48,7 @@ use crate::limits::scaled_robot_limits;
 use crate::msgs;
 use crate::registry::{self, LoadedRegistry};
 use crate::stream::{self, Interrupt, InterruptKind, SetpointSink, StreamParams};
-use crate::supervisor::{Decision, Motion, Outcome, Supervisor};
+use crate::supervisor::{Decision, Motion, Outcome, RobotModel, Supervisor};
 use crate::validate::CAPABILITIES;
 
 /// How often the command thread checks for shutdown while no query arrives.
@@ -108,6 +109,7 @@ pub const HANDOFF_CAPACITY: usize = 1024;
 /// What the streaming thread hands to the publisher thread, in publication order.
 enum Outgoing {
     Setpoint(ZBytes),
+    Gripper(msgs::GripperCommand),
     Result(Vec<u8>),
     State(Vec<u8>),
 }
@@ -117,6 +119,7 @@ enum Outgoing {
 struct HandoffSink<'a> {
     tx: &'a SyncSender<Outgoing>,
     dropped: std::cell::Cell<u32>,
+    dropped_gripper: std::cell::Cell<u32>,
 }
 
 impl SetpointSink for HandoffSink<'_> {
@@ -131,11 +134,19 @@ impl SetpointSink for HandoffSink<'_> {
             self.dropped.set(self.dropped.get() + 1);
         }
     }
+
+    fn publish_gripper(&self, command: msgs::GripperCommand) {
+        // Same queue as the setpoints, so the order is kept; the publisher thread encodes it.
+        if self.tx.try_send(Outgoing::Gripper(command)).is_err() {
+            self.dropped_gripper.set(self.dropped_gripper.get() + 1);
+        }
+    }
 }
 
 /// Publishers, owned by the publisher thread.
 struct Outputs {
     setpoint: Publisher<'static>,
+    gripper: Publisher<'static>,
     result: Publisher<'static>,
     state: Publisher<'static>,
 }
@@ -158,6 +169,10 @@ fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
     for item in rx {
         let (what, result) = match item {
             Outgoing::Setpoint(p) => ("JointSetpoint", outputs.setpoint.put(p).wait()),
+            Outgoing::Gripper(g) => (
+                "GripperCommand",
+                outputs.gripper.put(g.encode_to_vec()).wait(),
+            ),
             Outgoing::Result(b) => ("MotionResult", outputs.result.put(b).wait()),
             Outgoing::State(b) => ("RobotState", outputs.state.put(b).wait()),
         };
@@ -185,6 +200,7 @@ fn streaming_thread(
         let sink = HandoffSink {
             tx: &tx,
             dropped: std::cell::Cell::new(0),
+            dropped_gripper: std::cell::Cell::new(0),
         };
         let report = stream::stream(&motion, &sink, &interrupt, &params);
         let dropped = sink.dropped.get();
@@ -224,6 +240,13 @@ fn streaming_thread(
             dropped_setpoints = dropped,
             "motion finished"
         );
+        if sink.dropped_gripper.get() > 0 {
+            tracing::error!(
+                command_id = report.command_id,
+                dropped = sink.dropped_gripper.get(),
+                "the network fell behind: gripper commands were dropped"
+            );
+        }
         if dropped > 0 {
             tracing::warn!(
                 command_id = report.command_id,
@@ -345,6 +368,7 @@ fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::Se
 pub fn run(
     config: &NodeConfig,
     registry: &LoadedRegistry,
+    model: RobotModel,
     shutdown: Receiver<()>,
 ) -> anyhow::Result<()> {
     let started = Instant::now();
@@ -362,7 +386,10 @@ pub fn run(
     tracing::info!(zid = %session.zid(), "zenoh session open");
 
     let period = config.control_period();
-    let supervisor = Arc::new(Mutex::new(Supervisor::new(period.as_secs_f64())));
+    let supervisor = Arc::new(Mutex::new(Supervisor::with_model(
+        period.as_secs_f64(),
+        model,
+    )));
     let interrupt = Arc::new(Interrupt::default());
 
     let declare_pub = |key: &str, encoding: Encoding, realtime: bool| {
@@ -383,6 +410,11 @@ pub fn run(
         setpoint: declare_pub(
             registry::KEY_SETPOINT,
             protobuf_encoding::<msgs::JointSetpoint>(),
+            true,
+        )?,
+        gripper: declare_pub(
+            registry::KEY_GRIPPER,
+            protobuf_encoding::<msgs::GripperCommand>(),
             true,
         )?,
         result: declare_pub(
@@ -510,6 +542,7 @@ pub fn run(
     note("command queryable", command_queryable.undeclare().wait());
     note("status queryable", status_queryable.undeclare().wait());
     note("setpoint publisher", outputs.setpoint.undeclare().wait());
+    note("gripper publisher", outputs.gripper.undeclare().wait());
     note("result publisher", outputs.result.undeclare().wait());
     note("state publisher", outputs.state.undeclare().wait());
     note("session", session.close().wait());

@@ -226,6 +226,8 @@ pub const KEY_SETPOINT: &str = "ltodo/executor/setpoint";
 pub const KEY_RESULT: &str = "ltodo/executor/result";
 /// Key of the commanded robot state.
 pub const KEY_STATE: &str = "ltodo/executor/state";
+/// Key of gripper commands, in stream order with the setpoints.
+pub const KEY_GRIPPER: &str = "ltodo/executor/gripper";
 /// Key template of every service's status queryable.
 pub const KEY_STATUS: &str = "ltodo/status/{service}/{instance}";
 /// Key template of every process's liveliness token.
@@ -238,6 +240,7 @@ pub fn executor_declarations() -> Vec<Declaration> {
         Declaration::publisher::<msgs::JointSetpoint>(KEY_SETPOINT),
         Declaration::publisher::<msgs::MotionResult>(KEY_RESULT),
         Declaration::publisher::<msgs::RobotState>(KEY_STATE),
+        Declaration::publisher::<msgs::GripperCommand>(KEY_GRIPPER),
         Declaration::queryable::<msgs::StatusRequest, msgs::ServiceStatus>(KEY_STATUS),
         Declaration::liveliness(KEY_ALIVE),
     ]

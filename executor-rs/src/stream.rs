@@ -10,6 +10,10 @@
 //! jitter stays in the microseconds. `stamp_ns` of each setpoint is its scheduled publication time
 //! (Unix nanoseconds).
 //!
+//! Gripper commands ([`Motion::gripper`]) are published through the same sink right before the
+//! setpoint they precede, so they keep stream order with the setpoints; their `stamp_ns` is that
+//! setpoint's. Those not yet published when a cancel or e-stop arrives are dropped.
+//!
 //! Interrupts ([`Interrupt`]), checked before each publication and while waiting:
 //! - **e-stop** (and shutdown): no further setpoint is published; the robot is left at the last
 //!   published setpoint.
@@ -48,6 +52,12 @@ pub trait SetpointSink {
     fn prepare(&self, bytes: Vec<u8>) -> Self::Payload;
     /// Publishes one setpoint; called once per control period.
     fn publish(&self, payload: Self::Payload);
+    /// Publishes a gripper command, just before the setpoint it precedes (inside the loop, so it
+    /// must not block; `GripperCommand` holds no heap data, so passing it allocates nothing).
+    /// The default drops it, for sinks that only care about setpoints.
+    fn publish_gripper(&self, command: msgs::GripperCommand) {
+        let _ = command;
+    }
 }
 
 /// What interrupts a stream, in increasing severity.
@@ -303,6 +313,17 @@ pub fn stream<S: SetpointSink>(
     let mut max_lateness = Duration::ZERO;
     let mut total_lateness = Duration::ZERO;
     let mut stop_planning = None;
+    let mut next_event = 0usize;
+    let gripper_command =
+        |event: &crate::primitives::GripperEvent, index: u32| msgs::GripperCommand {
+            command_id: id,
+            arm: match event.side {
+                crate::kinematics::Side::Left => msgs::Arm::Left as i32,
+                crate::kinematics::Side::Right => msgs::Arm::Right as i32,
+            },
+            action: event.action as i32,
+            stamp_ns: stamp0_ns + u64::from(index) * period.as_nanos() as u64,
+        };
 
     // The loop only waits, publishes and does arithmetic; a cancel's stop is the exception.
     let outcome = loop {
@@ -317,6 +338,16 @@ pub fn stream<S: SetpointSink>(
         let Some(lateness) = wait_until(deadline, interrupt) else {
             break hard_outcome(interrupt);
         };
+        if stop_plan.is_none() {
+            while let Some(event) = motion
+                .gripper
+                .get(next_event)
+                .filter(|e| e.before_setpoint <= index as usize)
+            {
+                sink.publish_gripper(gripper_command(event, index));
+                next_event += 1;
+            }
+        }
         sink.publish(payload);
         max_lateness = max_lateness.max(lateness);
         total_lateness += lateness;
@@ -364,6 +395,12 @@ pub fn stream<S: SetpointSink>(
             }
         }
     };
+
+    if outcome == Outcome::Succeeded {
+        for event in &motion.gripper[next_event.min(motion.gripper.len())..] {
+            sink.publish_gripper(gripper_command(event, index));
+        }
+    }
 
     let (duration, final_position) = match sent {
         None => (0.0, motion.start.position.clone()),

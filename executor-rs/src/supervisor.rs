@@ -13,6 +13,10 @@
 //!   not selected keep their commanded position, so they hold while the others move; start and
 //!   target velocities and accelerations are zero. The speed scale `s` scales the velocity limits
 //!   by `s`, accelerations by `s^2` and jerks by `s^3`. `home` uses the full limits.
+//! - A Cartesian primitive (`pinch_grasp` ... `pick_place`) is expanded and checked completely
+//!   by [`crate::primitives::plan_primitive`] from the commanded state before it is accepted;
+//!   `UNREACHABLE`, `COLLISION`, `OUT_OF_LIMITS` and `PLANNING_FAILED` reject it. Its gripper
+//!   events travel with the motion ([`Motion::gripper`]).
 //! - A command that fails [`validate`](crate::validate::validate) is rejected with its code. A
 //!   valid move is then rejected with `ESTOPPED` while the e-stop is latched (except `home`),
 //!   with `BUSY` while another command runs, and with `PLANNING_FAILED` when Ruckig fails or the
@@ -26,10 +30,48 @@
 //!   An accepted `home` is the deliberate recovery action and clears the latch; restarting the
 //!   executor clears it too.
 
+use std::sync::{Arc, Mutex};
+
+use crate::collision::CollisionModel;
+use crate::kinematics::{IkError, Kinematics};
 use crate::limits::{robot_home, scaled_robot_limits, ARM_DOFS, ROBOT_DOFS};
 use crate::msgs::{self, ErrorCode};
 use crate::planner::{self, KinematicState, Plan, PlanRequest};
+use crate::primitives::{self, GripperEvent, PlanContext, PrimitiveRequest};
 use crate::validate::{self, MoveRequest, Rejection, Request};
+
+/// The robot's kinematic and collision models, built once from a URDF and shared.
+#[derive(Debug)]
+pub struct RobotModel {
+    /// Kinematics of both arms.
+    pub kinematics: Kinematics,
+    /// Collision geometry and checked pairs.
+    pub collision: CollisionModel,
+}
+
+impl RobotModel {
+    /// The models of a URDF document.
+    pub fn from_urdf_str(urdf: &str) -> Result<Self, IkError> {
+        let kinematics = Kinematics::from_urdf_str(urdf)?;
+        let collision = CollisionModel::new(&kinematics);
+        Ok(Self {
+            kinematics,
+            collision,
+        })
+    }
+
+    /// The models of a URDF file.
+    pub fn from_urdf_file(path: &std::path::Path) -> Result<Self, IkError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| IkError::Description(format!("cannot read {}: {e}", path.display())))?;
+        Self::from_urdf_str(&text)
+    }
+
+    /// The models of the embedded `assets/yumi/yumi.urdf` (a few milliseconds to build).
+    pub fn embedded() -> Self {
+        Self::from_urdf_str(crate::kinematics::EMBEDDED_URDF).expect("the embedded URDF is valid")
+    }
+}
 
 /// A motion accepted for streaming.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,6 +84,8 @@ pub struct Motion {
     pub start: KinematicState,
     /// The planned 14-joint trajectory.
     pub plan: Plan,
+    /// Gripper commands to publish between setpoints, in stream order (empty for joint moves).
+    pub gripper: Vec<GripperEvent>,
 }
 
 /// What the node must do about one command. Every variant carries the ack to reply first.
@@ -148,6 +192,8 @@ pub struct Supervisor {
     estop: Option<String>,
     active: Option<u64>,
     control_period: f64,
+    /// Shared by clones; locked while a primitive is planned (the kinematic tree holds state).
+    model: Arc<Mutex<RobotModel>>,
 }
 
 fn ack(command_id: u64) -> msgs::CommandAck {
@@ -173,11 +219,17 @@ fn reject(command_id: u64, rejection: &Rejection) -> Decision {
 impl Supervisor {
     /// A supervisor at home, idle, not e-stopped, planning at `control_period` seconds.
     pub fn new(control_period: f64) -> Self {
+        Self::with_model(control_period, RobotModel::embedded())
+    }
+
+    /// A supervisor like [`Supervisor::new`] that plans primitives with `model`.
+    pub fn with_model(control_period: f64, model: RobotModel) -> Self {
         Self {
             commanded: robot_home(),
             estop: None,
             active: None,
             control_period,
+            model: Arc::new(Mutex::new(model)),
         }
     }
 
@@ -218,6 +270,7 @@ impl Supervisor {
         };
         match request {
             Request::Move(request) => self.handle_move(id, request),
+            Request::Primitive(request) => self.handle_primitive(id, &request),
             Request::Cancel { command_id } => match self.active {
                 Some(active) if active == command_id => Decision::Cancel {
                     ack: ack(id),
@@ -247,23 +300,63 @@ impl Supervisor {
         }
     }
 
-    fn handle_move(&mut self, id: u64, request: MoveRequest) -> Decision {
+    /// The rejection of a motion while e-stopped (except `home`) or busy, if any.
+    fn refusal(&self, id: u64, primitive: &str) -> Option<Decision> {
         if let Some(reason) = &self.estop {
-            if request.primitive != "home" {
-                return reject(
+            if primitive != "home" {
+                return Some(reject(
                     id,
                     &Rejection::new(
                         ErrorCode::Estopped,
                         format!("the e-stop is latched ({reason}); send `home` to clear it"),
                     ),
-                );
+                ));
             }
         }
-        if let Some(active) = self.active {
-            return reject(
+        self.active.map(|active| {
+            reject(
                 id,
                 &Rejection::new(ErrorCode::Busy, format!("command {active} is running")),
-            );
+            )
+        })
+    }
+
+    fn handle_primitive(&mut self, id: u64, request: &PrimitiveRequest) -> Decision {
+        if let Some(decision) = self.refusal(id, request.name()) {
+            return decision;
+        }
+        let model = self.model.lock().unwrap_or_else(|p| p.into_inner());
+        let ctx = PlanContext {
+            kinematics: &model.kinematics,
+            collision: &model.collision,
+            control_period: self.control_period,
+        };
+        let planned = primitives::plan_primitive(&ctx, &self.commanded, request);
+        drop(model);
+        let planned = match planned {
+            Ok(planned) => planned,
+            Err(rejection) => return reject(id, &rejection),
+        };
+        self.active = Some(id);
+        Decision::Start {
+            ack: msgs::CommandAck {
+                planned_duration: planned.plan.duration,
+                planned_setpoints: planned.plan.setpoints.len() as u32,
+                ..ack(id)
+            },
+            motion: Motion {
+                command_id: id,
+                primitive: request.name(),
+                start: KinematicState::at_rest(self.commanded.to_vec()),
+                plan: planned.plan,
+                gripper: planned.gripper,
+            },
+        }
+    }
+
+    fn handle_move(&mut self, id: u64, request: MoveRequest) -> Decision {
+        if let Some(decision) = self.refusal(id, request.primitive) {
+            return decision;
         }
         let mut target = self.commanded;
         if let Some(left) = request.left {
@@ -303,6 +396,7 @@ impl Supervisor {
                 primitive: request.primitive,
                 start,
                 plan,
+                gripper: Vec::new(),
             },
         }
     }

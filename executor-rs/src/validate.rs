@@ -6,7 +6,9 @@
 //! failure is reported:
 //!
 //! 1. no primitive set: `MALFORMED`;
-//! 2. a primitive this build does not execute yet: `UNSUPPORTED`, naming it;
+//! 2. a Cartesian primitive is checked by [`crate::primitives::validate_primitive`] instead
+//!    (missing sub-message `MALFORMED`, arm `WRONG_ARM`, NaN `NOT_FINITE`, non-unit quaternion
+//!    `MALFORMED`, distances outside their range `OUT_OF_LIMITS`);
 //! 3. arm unspecified or unknown: `WRONG_ARM`;
 //! 4. a target for an arm that is not selected, or none for a selected arm: `WRONG_ARM` (a
 //!    `JointVector` with no values counts as "no target", so an empty sub-message is fine);
@@ -19,9 +21,22 @@ use prost::Message;
 
 use crate::limits::{ABB_JOINT_NUMBERS, ARM_DOFS, ARM_LIMITS, LEFT_HOME, RIGHT_HOME};
 use crate::msgs::{self, motion_command::Primitive, Arm, ErrorCode};
+use crate::primitives::{validate_primitive, PrimitiveRequest};
 
 /// Primitives this build executes, as reported in `ServiceStatus.capabilities`.
-pub const CAPABILITIES: [&str; 4] = ["joint_move", "home", "cancel", "estop"];
+pub const CAPABILITIES: [&str; 11] = [
+    "joint_move",
+    "pinch_grasp",
+    "cage_grasp",
+    "cage_pinch_dilation",
+    "endpoint_separation",
+    "exposure_move",
+    "perturbation",
+    "pick_place",
+    "home",
+    "cancel",
+    "estop",
+];
 
 /// A command the executor will not carry out, with the reason.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -110,6 +125,8 @@ pub struct MoveRequest {
 pub enum Request {
     /// Move arms to joint targets (`joint_move` and `home`).
     Move(MoveRequest),
+    /// A Cartesian manipulation primitive (see [`crate::primitives`]).
+    Primitive(PrimitiveRequest),
     /// Stop the running command `command_id` (0: whatever runs) with a jerk-limited stop.
     Cancel {
         /// Command to cancel; 0 means the running one.
@@ -175,14 +192,17 @@ pub fn validate(command: &msgs::MotionCommand) -> Result<Request, Rejection> {
         Primitive::Estop(estop) => Ok(Request::EStop {
             reason: estop.reason.clone(),
         }),
-        other => Err(Rejection::new(
-            ErrorCode::Unsupported,
-            format!(
-                "primitive `{}` is not supported by this executor yet (supported: {})",
-                primitive_name(other),
-                CAPABILITIES.join(", ")
-            ),
-        )),
+        other => match validate_primitive(other) {
+            Some(result) => result.map(Request::Primitive),
+            None => Err(Rejection::new(
+                ErrorCode::Unsupported,
+                format!(
+                    "primitive `{}` is not supported by this executor (supported: {})",
+                    primitive_name(other),
+                    CAPABILITIES.join(", ")
+                ),
+            )),
+        },
     }
 }
 

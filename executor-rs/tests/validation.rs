@@ -210,7 +210,7 @@ fn limit_violations_are_out_of_limits() {
 }
 
 #[test]
-fn other_primitives_are_unsupported_and_named() {
+fn cartesian_primitives_with_missing_fields_are_malformed_and_named() {
     let target = || {
         Some(msgs::GraspTarget {
             arm: Arm::Left as i32,
@@ -248,8 +248,9 @@ fn other_primitives_are_unsupported_and_named() {
         ),
     ];
     for (name, primitive) in cases {
-        let message = check(primitive, ErrorCode::Unsupported);
+        let message = check(primitive, ErrorCode::Malformed);
         assert!(message.contains(name), "{message}");
+        assert!(message.contains("missing"), "{message}");
     }
 }
 

@@ -1,0 +1,429 @@
+//! `executor-rs bench`: planning time per primitive (IK, Ruckig and the collision check
+//! together, and the collision check alone) on deterministic pseudo-random reachable inputs,
+//! and the setpoint loop's period jitter over a long run into a null sink and, with `--zenoh`,
+//! through the node's hand-off queue into a Zenoh publisher. Prints one JSON object on stdout
+//! and a markdown table on stderr.
+
+use std::cell::RefCell;
+use std::process::ExitCode;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use serde::Serialize;
+use zenoh::Wait;
+
+use crate::kinematics::Side;
+use crate::limits::{robot_home, scaled_robot_limits, ROBOT_DOFS};
+use crate::planner::{KinematicState, Plan, Setpoint};
+use crate::primitives::{plan_primitive, PlanContext, PrimitiveRequest};
+use crate::stream::{stream, Interrupt, SetpointSink, StreamParams};
+use crate::supervisor::{Motion, RobotModel};
+
+/// Flags of `bench`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchArgs {
+    /// Random inputs planned per primitive.
+    #[arg(long, default_value_t = 20)]
+    pub samples: usize,
+    /// Length of each jitter run, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    /// Control period, milliseconds.
+    #[arg(long, default_value_t = 4.0)]
+    pub period_ms: f64,
+    /// Also measure the loop publishing into Zenoh (a peer session on loopback, no router
+    /// needed; with --connect, a client of that router).
+    #[arg(long)]
+    pub zenoh: bool,
+    /// Router endpoint for the Zenoh run, e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Option<String>,
+}
+
+/// Summary of a sample of durations, microseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Number of samples.
+    pub n: usize,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// Largest, µs.
+    pub max_us: f64,
+}
+
+fn summary(mut values: Vec<f64>) -> Summary {
+    values.sort_by(f64::total_cmp);
+    let at = |q: f64| -> f64 {
+        if values.is_empty() {
+            return 0.0;
+        }
+        values[((values.len() - 1) as f64 * q).round() as usize]
+    };
+    Summary {
+        n: values.len(),
+        p50_us: at(0.5),
+        p99_us: at(0.99),
+        max_us: values.last().copied().unwrap_or(0.0),
+    }
+}
+
+/// Planning figures of one primitive.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanningResult {
+    /// Primitive name.
+    pub primitive: String,
+    /// Inputs accepted (planned) of those tried.
+    pub accepted: usize,
+    /// Inputs tried.
+    pub tried: usize,
+    /// Whole planning time of accepted inputs (IK + Ruckig + limits + collision check).
+    pub total: Summary,
+    /// The collision check of the planned path alone.
+    pub collision: Summary,
+    /// Median number of setpoints.
+    pub setpoints_p50: usize,
+}
+
+/// Loop jitter of one run: |interval between publications - period|, and lateness.
+#[derive(Debug, Clone, Serialize)]
+pub struct JitterResult {
+    /// `null` or `zenoh`.
+    pub sink: String,
+    /// Setpoints published.
+    pub setpoints: usize,
+    /// Period jitter.
+    pub jitter: Summary,
+    /// Largest lateness of a publication after its deadline, µs.
+    pub max_late_us: f64,
+}
+
+/// Everything `bench` measures.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Control period, ms.
+    pub period_ms: f64,
+    /// Per primitive.
+    pub planning: Vec<PlanningResult>,
+    /// Per sink.
+    pub jitter: Vec<JitterResult>,
+}
+
+/// Small deterministic generator (SplitMix64), so runs are comparable.
+struct Rng(u64);
+
+impl Rng {
+    fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+}
+
+fn table_pose(rng: &mut Rng, side: Side) -> k::nalgebra::Isometry3<f64> {
+    use k::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let s = if side == Side::Left { 1.0 } else { -1.0 };
+    Isometry3::from_parts(
+        Translation3::new(
+            rng.range(0.32, 0.45),
+            s * rng.range(0.12, 0.3),
+            rng.range(0.01, 0.03),
+        ),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.range(-0.6, 0.6))
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+    )
+}
+
+fn random_request(rng: &mut Rng, kind: usize) -> PrimitiveRequest {
+    use crate::msgs::GripperAction;
+    use crate::primitives::Grasp;
+    use k::nalgebra::Vector3;
+    let side = if rng.unit() < 0.5 {
+        Side::Left
+    } else {
+        Side::Right
+    };
+    let grasp = |rng: &mut Rng, side| Grasp {
+        side,
+        pose: table_pose(rng, side),
+    };
+    match kind {
+        0 => PrimitiveRequest::Grasp {
+            grasp: grasp(rng, side),
+            action: GripperAction::Pinch,
+        },
+        1 => PrimitiveRequest::Grasp {
+            grasp: grasp(rng, side),
+            action: GripperAction::Cage,
+        },
+        2 => PrimitiveRequest::Dilation {
+            cage: grasp(rng, side),
+            pinch: grasp(rng, side.other()),
+            distance: rng.range(0.02, 0.1),
+        },
+        3 => PrimitiveRequest::EndpointSeparation {
+            left: table_pose(rng, Side::Left),
+            right: table_pose(rng, Side::Right),
+            lift: rng.range(0.05, 0.15),
+            separation: rng.range(0.0, 0.1),
+        },
+        4 => {
+            let g = grasp(rng, side);
+            let p = g.pose.translation.vector;
+            PrimitiveRequest::Exposure {
+                grasp: g,
+                place: Vector3::new(p.x - rng.range(0.0, 0.08), p.y, p.z),
+            }
+        }
+        5 => PrimitiveRequest::Perturbation {
+            grasp: grasp(rng, side),
+            offset: Vector3::new(rng.range(-0.05, 0.05), rng.range(-0.05, 0.05), 0.0),
+        },
+        _ => PrimitiveRequest::PickPlace {
+            pick: grasp(rng, side),
+            place: table_pose(rng, side),
+        },
+    }
+}
+
+fn bench_planning(model: &RobotModel, samples: usize, dt: f64) -> Vec<PlanningResult> {
+    let ctx = PlanContext {
+        kinematics: &model.kinematics,
+        collision: &model.collision,
+        control_period: dt,
+    };
+    let home = robot_home();
+    let mut rng = Rng(42);
+    (0..7)
+        .map(|kind| {
+            let mut total = Vec::new();
+            let mut collision = Vec::new();
+            let mut setpoints = Vec::new();
+            let mut name = String::new();
+            for _ in 0..samples {
+                let request = random_request(&mut rng, kind);
+                name = request.name().to_string();
+                let began = Instant::now();
+                let result = plan_primitive(&ctx, &home, &request);
+                let elapsed = began.elapsed();
+                if let Ok(planned) = result {
+                    total.push(elapsed.as_secs_f64() * 1e6);
+                    let began = Instant::now();
+                    let _ = model.collision.check_path(
+                        &model.kinematics,
+                        &home,
+                        planned.plan.setpoints.iter().map(|s| s.position.as_slice()),
+                    );
+                    collision.push(began.elapsed().as_secs_f64() * 1e6);
+                    setpoints.push(planned.plan.setpoints.len());
+                }
+            }
+            setpoints.sort_unstable();
+            PlanningResult {
+                primitive: name,
+                accepted: total.len(),
+                tried: samples,
+                total: summary(total),
+                collision: summary(collision),
+                setpoints_p50: setpoints.get(setpoints.len() / 2).copied().unwrap_or(0),
+            }
+        })
+        .collect()
+}
+
+/// A motion holding home for `seconds` (the loop's cost does not depend on the values).
+fn hold_motion(seconds: f64, dt: f64) -> Motion {
+    let n = (seconds / dt).ceil().max(1.0) as usize;
+    let home = robot_home().to_vec();
+    let setpoints = (0..n)
+        .map(|k| Setpoint {
+            t: (k + 1) as f64 * dt,
+            position: home.clone(),
+            velocity: vec![0.0; ROBOT_DOFS],
+            acceleration: vec![0.0; ROBOT_DOFS],
+        })
+        .collect();
+    Motion {
+        command_id: 1,
+        primitive: "bench",
+        start: KinematicState::at_rest(home),
+        plan: Plan {
+            duration: n as f64 * dt,
+            control_period: dt,
+            setpoints,
+        },
+        gripper: Vec::new(),
+    }
+}
+
+struct TimingSink<F: Fn(Vec<u8>)> {
+    times: RefCell<Vec<Instant>>,
+    forward: F,
+}
+
+impl<F: Fn(Vec<u8>)> SetpointSink for TimingSink<F> {
+    type Payload = Vec<u8>;
+    fn prepare(&self, bytes: Vec<u8>) -> Vec<u8> {
+        bytes
+    }
+    fn publish(&self, payload: Vec<u8>) {
+        self.times.borrow_mut().push(Instant::now());
+        (self.forward)(payload);
+    }
+}
+
+fn jitter_run<F: Fn(Vec<u8>)>(
+    name: &str,
+    motion: &Motion,
+    period: Duration,
+    forward: F,
+) -> JitterResult {
+    let sink = TimingSink {
+        times: RefCell::new(Vec::with_capacity(motion.plan.setpoints.len())),
+        forward,
+    };
+    let params = StreamParams {
+        period,
+        stop_limits: scaled_robot_limits(1.0),
+    };
+    let report = stream(motion, &sink, &Interrupt::default(), &params);
+    let times = sink.times.into_inner();
+    let p = period.as_secs_f64() * 1e6;
+    let jitter = times
+        .windows(2)
+        .map(|w| ((w[1] - w[0]).as_secs_f64() * 1e6 - p).abs())
+        .collect();
+    JitterResult {
+        sink: name.to_string(),
+        setpoints: times.len(),
+        jitter: summary(jitter),
+        max_late_us: report.max_lateness.as_secs_f64() * 1e6,
+    }
+}
+
+fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Result<JitterResult> {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v)
+            .map_err(|e| anyhow::anyhow!("zenoh config {k}: {e}"))
+    };
+    set(&mut config, "scouting/multicast/enabled", "false")?;
+    match &args.connect {
+        Some(endpoint) => {
+            set(&mut config, "mode", "\"client\"")?;
+            set(
+                &mut config,
+                "connect/endpoints",
+                &serde_json::to_string(&[endpoint])?,
+            )?;
+        }
+        None => set(&mut config, "mode", "\"peer\"")?,
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot open a Zenoh session: {e}"))?;
+    let publisher = session
+        .declare_publisher("ltodo/bench/setpoint")
+        .express(true)
+        .priority(zenoh::qos::Priority::RealTime)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot declare the publisher: {e}"))?;
+    // The node's hand-off: a bounded queue drained by a publisher thread.
+    let (tx, rx) = mpsc::sync_channel::<Vec<u8>>(crate::node::HANDOFF_CAPACITY);
+    let drain = std::thread::spawn(move || {
+        for bytes in rx {
+            let _ = publisher.put(bytes).wait();
+        }
+        publisher
+    });
+    let result = jitter_run("zenoh", motion, period, |bytes| {
+        let _ = tx.try_send(bytes);
+    });
+    drop(tx);
+    let publisher = drain
+        .join()
+        .map_err(|_| anyhow::anyhow!("publisher thread panicked"))?;
+    let _ = publisher.undeclare().wait();
+    let _ = session.close().wait();
+    Ok(result)
+}
+
+fn markdown(report: &BenchReport) -> String {
+    let mut md = String::from(
+        "| primitive | planned | total p50 (ms) | total p99 (ms) | total max (ms) | collision p50 (ms) | setpoints p50 |\n|---|---|---|---|---|---|---|\n",
+    );
+    for p in &report.planning {
+        md.push_str(&format!(
+            "| {} | {}/{} | {:.1} | {:.1} | {:.1} | {:.1} | {} |\n",
+            p.primitive,
+            p.accepted,
+            p.tried,
+            p.total.p50_us / 1e3,
+            p.total.p99_us / 1e3,
+            p.total.max_us / 1e3,
+            p.collision.p50_us / 1e3,
+            p.setpoints_p50
+        ));
+    }
+    md.push_str(&format!(
+        "\n| sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) |\n|---|---|---|---|---|---|\n",
+        report.period_ms
+    ));
+    for j in &report.jitter {
+        md.push_str(&format!(
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
+            j.sink, j.setpoints, j.jitter.p50_us, j.jitter.p99_us, j.jitter.max_us, j.max_late_us
+        ));
+    }
+    md
+}
+
+/// Runs the benchmark and prints it.
+pub fn main(args: &BenchArgs) -> ExitCode {
+    if !(args.period_ms.is_finite()
+        && args.period_ms >= 0.5
+        && args.seconds.is_finite()
+        && args.seconds > 0.0)
+    {
+        eprintln!("executor-rs bench: --period-ms must be >= 0.5 and --seconds > 0");
+        return ExitCode::from(crate::cli::EXIT_BAD_INPUT);
+    }
+    let dt = args.period_ms / 1e3;
+    let period = Duration::from_secs_f64(dt);
+    let model = RobotModel::embedded();
+    let planning = bench_planning(&model, args.samples, dt);
+    let motion = hold_motion(args.seconds, dt);
+    let mut jitter = vec![jitter_run("null", &motion, period, |_| {})];
+    if args.zenoh {
+        match zenoh_run(args, &motion, period) {
+            Ok(result) => jitter.push(result),
+            Err(e) => {
+                eprintln!("executor-rs bench: {e:#}");
+                return ExitCode::from(crate::cli::EXIT_FAILURE);
+            }
+        }
+    }
+    let report = BenchReport {
+        period_ms: args.period_ms,
+        planning,
+        jitter,
+    };
+    eprintln!("{}", markdown(&report));
+    match serde_json::to_string_pretty(&report) {
+        Ok(json) => {
+            println!("{json}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("executor-rs bench: {e}");
+            ExitCode::from(crate::cli::EXIT_FAILURE)
+        }
+    }
+}
