@@ -135,7 +135,7 @@ def run(n: int, moves: int) -> str:
         ("executor-rs MotionCommand -> CommandAck, accepted joint move (plans)", accepted, moves),
     ]
     lines = [
-        "## Command round trip (Python -> executor-rs) vs bare zenoh-python",
+        "### Command round trip (Python -> executor-rs) vs bare zenoh-python",
         "",
         "Client, router (zenoh-python, router mode) and server are separate processes on loopback.",
         "",

@@ -60,7 +60,7 @@ def report(result: dict) -> str:
     """The BENCHMARKS.md section for one run."""
     return "\n".join(
         [
-            "## Simulator",
+            "### Simulator physics and capture",
             "",
             "| what | measured |",
             "|---|---|",
