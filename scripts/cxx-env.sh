@@ -5,9 +5,9 @@
 # machine and a fresh clone reuses the cached build.
 if ! printf '#include <format>\n' | ${CXX:-c++} -std=c++20 -fsyntax-only -x c++ - 2>/dev/null; then
   _shim="$HOME/.cache/ltodo/cxx-shim"
+  _src="$(dirname "${BASH_SOURCE[0]}")/../executor-rs/build-support/cxx-shim/format"
   mkdir -p "$_shim"
-  cmp -s executor-rs/build-support/cxx-shim/format "$_shim/format" \
-    || cp executor-rs/build-support/cxx-shim/format "$_shim/format"
+  cmp -s "$_src" "$_shim/format" || cp "$_src" "$_shim/format"
   export CPLUS_INCLUDE_PATH="$_shim${CPLUS_INCLUDE_PATH:+:$CPLUS_INCLUDE_PATH}"
-  unset _shim
+  unset _shim _src
 fi

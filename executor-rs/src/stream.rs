@@ -178,6 +178,7 @@ pub fn joint_setpoint(
         right_velocity: Some(right_velocity),
         stamp_ns,
         last,
+        grippers: Vec::new(),
     }
 }
 
@@ -200,6 +201,9 @@ impl SegmentTiming {
 
 /// Encodes a segment: setpoint `j` gets index `first_index + j`, time `timing.time(..)` and
 /// stamp `stamp0 + index * period`; the segment's last setpoint is the stream's last.
+///
+/// `grippers` are the segment's gripper events: each rides on the setpoint it precedes (events
+/// after the last setpoint ride on the last one), because Zenoh does not keep order across keys.
 fn encode_segment<S: SetpointSink>(
     sink: &S,
     command_id: u64,
@@ -207,6 +211,7 @@ fn encode_segment<S: SetpointSink>(
     timing: SegmentTiming,
     stamp0_ns: u64,
     period: Duration,
+    grippers: &[crate::primitives::GripperEvent],
 ) -> Vec<S::Payload> {
     let n = plan.setpoints.len();
     plan.setpoints
@@ -214,17 +219,34 @@ fn encode_segment<S: SetpointSink>(
         .enumerate()
         .map(|(j, s)| {
             let index = timing.first_index + j as u32;
-            let message = joint_setpoint(
-                command_id,
-                index,
-                timing.time(s),
-                s,
-                stamp0_ns + u64::from(index) * period.as_nanos() as u64,
-                j + 1 == n,
-            );
+            let stamp_ns = stamp0_ns + u64::from(index) * period.as_nanos() as u64;
+            let mut message =
+                joint_setpoint(command_id, index, timing.time(s), s, stamp_ns, j + 1 == n);
+            message.grippers = grippers
+                .iter()
+                .filter(|e| e.before_setpoint == j || (j + 1 == n && e.before_setpoint > j))
+                .map(|e| gripper_message(command_id, e, stamp_ns))
+                .collect();
             sink.prepare(message.encode_to_vec())
         })
         .collect()
+}
+
+/// The `GripperCommand` message of one gripper event.
+pub fn gripper_message(
+    command_id: u64,
+    event: &crate::primitives::GripperEvent,
+    stamp_ns: u64,
+) -> msgs::GripperCommand {
+    msgs::GripperCommand {
+        command_id,
+        arm: match event.side {
+            crate::kinematics::Side::Left => msgs::Arm::Left as i32,
+            crate::kinematics::Side::Right => msgs::Arm::Right as i32,
+        },
+        action: event.action as i32,
+        stamp_ns,
+    }
 }
 
 /// Waits until `deadline`; returns how late it woke, or `None` on an e-stop or shutdown.
@@ -294,7 +316,15 @@ pub fn stream<S: SetpointSink>(
         time_offset: 0.0,
         min_t: 0.0,
     };
-    let main = encode_segment(sink, id, &motion.plan, main_timing, stamp0_ns, period);
+    let main = encode_segment(
+        sink,
+        id,
+        &motion.plan,
+        main_timing,
+        stamp0_ns,
+        period,
+        &motion.gripper,
+    );
     let now = Instant::now();
     if now > start {
         tracing::warn!(
@@ -314,16 +344,13 @@ pub fn stream<S: SetpointSink>(
     let mut total_lateness = Duration::ZERO;
     let mut stop_planning = None;
     let mut next_event = 0usize;
-    let gripper_command =
-        |event: &crate::primitives::GripperEvent, index: u32| msgs::GripperCommand {
-            command_id: id,
-            arm: match event.side {
-                crate::kinematics::Side::Left => msgs::Arm::Left as i32,
-                crate::kinematics::Side::Right => msgs::Arm::Right as i32,
-            },
-            action: event.action as i32,
-            stamp_ns: stamp0_ns + u64::from(index) * period.as_nanos() as u64,
-        };
+    let gripper_command = |event: &crate::primitives::GripperEvent, index: u32| {
+        gripper_message(
+            id,
+            event,
+            stamp0_ns + u64::from(index) * period.as_nanos() as u64,
+        )
+    };
 
     // The loop only waits, publishes and does arithmetic; a cancel's stop is the exception.
     let outcome = loop {
@@ -380,7 +407,7 @@ pub fn stream<S: SetpointSink>(
                         min_t: dt,
                     };
                     payloads =
-                        encode_segment(sink, id, &plan, timing, stamp0_ns, period).into_iter();
+                        encode_segment(sink, id, &plan, timing, stamp0_ns, period, &[]).into_iter();
                     stop_plan = Some(plan);
                     stop_planning = Some(began.elapsed());
                 }

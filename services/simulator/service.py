@@ -8,7 +8,7 @@
 | ``ltodo/sim/step`` | queryable | lockstep only: advance physics by ``steps`` fixed steps |
 | ``ltodo/sim/clock``, ``ltodo/sim/robot_state`` | publishers | after every advance of physics |
 | ``ltodo/executor/setpoint`` | subscriber | joint setpoints; in lockstep each advances one control period |
-| ``ltodo/executor/gripper`` | subscriber | OPEN / PINCH / CAGE at the arm's tool-centre point |
+| (on ``ltodo/executor/setpoint``) | ``JointSetpoint.grippers`` | OPEN / PINCH / CAGE at the arm's tool-centre point, before the setpoint |
 
 In lockstep mode (the default) physics advances only on step requests and setpoints, so an episode
 is deterministic whatever the machine's speed; otherwise a thread runs physics at wall-clock pace.
@@ -122,7 +122,6 @@ class Simulator(Service):
         Declaration("ltodo/sim/clock", "publisher"),
         Declaration("ltodo/sim/robot_state", "publisher"),
         Declaration("ltodo/executor/setpoint", "subscriber"),
-        Declaration("ltodo/executor/gripper", "subscriber"),
     ]
     capabilities = ["capture", "scenarios", "lockstep", "ground_truth", "setpoints", "grippers"]
 
@@ -162,7 +161,6 @@ class Simulator(Service):
         ctx.queryable("ltodo/sim/ground_truth", self.on_ground_truth)
         ctx.queryable("ltodo/sim/step", self.on_step)
         ctx.subscribe("ltodo/executor/setpoint", self.on_setpoint)
-        ctx.subscribe("ltodo/executor/gripper", self.on_gripper)
         ctx.details.update({"lockstep": str(cfg.lockstep), "physics_rate": str(cfg.physics_rate)})
         start = threading.Thread(target=self._initial_load, name="sim-load", daemon=True)
         start.start()
@@ -321,6 +319,12 @@ class Simulator(Service):
             return sim_pb2.StepReply(clock=self._clock())
 
     def on_setpoint(self, msg: motion_pb2.JointSetpoint, _key: str) -> None:
+        """Carry out the setpoint's gripper commands, then move (and, in lockstep, step) once.
+
+        Gripper commands ride on the setpoints (not on their own key) because Zenoh does not keep
+        order across keys: a pinch must happen before the pull that follows it."""
+        for command in msg.grippers:
+            self.on_gripper(command, _key)
         left = list(msg.left_position.values) or None
         right = list(msg.right_position.values) or None
         with self.lock:

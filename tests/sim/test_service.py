@@ -143,15 +143,15 @@ def test_lockstep_step_and_setpoints_advance_the_clock_exactly(sim):
     assert q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step == now.step
 
 
-def test_gripper_command_at_home_closes_on_nothing(sim):
+def test_gripper_command_rides_on_a_setpoint_and_closes_on_nothing_at_home(sim):
     service, bus, _ = sim
-    cmd = motion_pb2.GripperCommand(
-        command_id=1, arm=motion_pb2.ARM_LEFT, action=motion_pb2.GRIPPER_ACTION_PINCH
-    )
-    bus.publisher("ltodo/executor/gripper", motion_pb2.GripperCommand).put(cmd)
-    assert "left" not in service.world.grasps
-    cmd.action = motion_pb2.GRIPPER_ACTION_OPEN
-    bus.publisher("ltodo/executor/gripper", motion_pb2.GripperCommand).put(cmd)
+    before = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step
+    sp = motion_pb2.JointSetpoint(command_id=9)
+    sp.grippers.add(command_id=9, arm=motion_pb2.ARM_LEFT, action=motion_pb2.GRIPPER_ACTION_PINCH)
+    bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint).put(sp)
+    assert "left" not in service.world.grasps  # nothing within reach of the tool point at home
+    after = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step
+    assert after == before + service.substeps  # the setpoint itself still advanced physics
 
 
 def test_too_many_steps_is_refused(sim):
