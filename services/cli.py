@@ -5,9 +5,11 @@ ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo d
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
-ltodo bench NAME         run a benchmark and write its figures to BENCHMARKS.md (roundtrip, sim)
+ltodo bench NAME         run a benchmark, write its figures to BENCHMARKS.md (roundtrip, sim, tracing)
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology --input FILE.json [--json]   crossings, cancellation, knots, exact knot type
+ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
+ltodo data make --kind synth|sim ...   training data;  ltodo train tracer ...   train the tracer
 """
 
 from __future__ import annotations
@@ -185,7 +187,11 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
 
 
-BENCHMARKS = {"roundtrip": "benchmarks.roundtrip", "sim": "services.simulator.bench"}
+BENCHMARKS = {
+    "roundtrip": "benchmarks.roundtrip",
+    "sim": "services.simulator.bench",
+    "tracing": "benchmarks.tracing",
+}
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -273,6 +279,15 @@ def main(argv: list[str] | None = None) -> int:
         from services.topology.cli import main as topology_main
 
         return topology_main(argv[1:])
+    if argv[:1] in (["trace"], ["data"], ["train"]):
+        from services.perception import cli as perception_cli
+
+        entry = {
+            "trace": perception_cli.main,
+            "data": perception_cli.data_main,
+            "train": perception_cli.train_main,
+        }
+        return entry[argv[0]](argv[1:])
     args = build_parser().parse_args(argv)
     if getattr(args, "listen", "unset") is None:
         args.listen = [f"tcp/127.0.0.1:{port_default()}"]

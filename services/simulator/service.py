@@ -8,7 +8,7 @@
 | ``ltodo/sim/step`` | queryable | lockstep only: advance physics by ``steps`` fixed steps |
 | ``ltodo/sim/clock``, ``ltodo/sim/robot_state`` | publishers | after every advance of physics |
 | ``ltodo/executor/setpoint`` | subscriber | joint setpoints; in lockstep each advances one control period |
-| (on ``ltodo/executor/setpoint``) | ``JointSetpoint.grippers`` | OPEN / PINCH / CAGE at the arm's tool-centre point, before the setpoint |
+| ``JointSetpoint.grippers`` | on the setpoints | OPEN / PINCH / CAGE at the tool point, before the setpoint |
 
 In lockstep mode (the default) physics advances only on step requests and setpoints, so an episode
 is deterministic whatever the machine's speed; otherwise a thread runs physics at wall-clock pace.

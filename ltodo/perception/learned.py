@@ -1,0 +1,439 @@
+"""Learned tracer: a tiny U-Net predicts the next point from a heading-aligned crop.
+
+Per step (handloom-notes section 1, made small for CPU):
+
+1. Crop ``crop_px`` x ``crop_px`` pixels around the last point, rotated so the current heading
+   points along +x, sampled at ``crop_scale`` image pixels per crop pixel (32 px at 2.0 covers 64
+   image pixels, like the reference's 65-px crop, at a ninth of its 96 x 96 input) with bilinear
+   ``grid_sample``.
+2. Channels: grey level; colour distance from the table (background estimate of
+   :mod:`ltodo.perception.mask`), which makes the input largely colour-independent; and the recent
+   trace (last ``history`` points, ``step_px`` apart) drawn as a line whose intensity rises from
+   0.5 (oldest) to 1.0 (newest).
+3. The network outputs one heatmap logit per crop pixel; the next point is the soft-argmax
+   around the peak, limited to cable pixels, rotated back into the image.
+
+Stopping: EDGE (within ``edge_margin`` of the border), ENDPOINT (the heatmap peak falls below
+``stop_prob``: the cable ends, or a given endpoint is reached), RETRACE (the last three steps run
+along cable already traced, :func:`~ltodo.perception.trace.is_retrace`), STEP_LIMIT. A detected
+retrace first backtracks (up to ``max_backtracks`` times) to the step where it began and takes the
+second-best heatmap peak there instead: the usual cause is a wrong turn at a crossing, and the
+other strand is then the second peak.
+The first points come from the analytic tracer (``init_steps`` steps), which fixes the direction.
+
+Example::
+
+    from ltodo.perception.learned import LearnedTracer
+    tracer = LearnedTracer.load("models/tracer/tracer.pt")
+    result = tracer.trace(rgb, start=(120.0, 340.0))
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ltodo.perception.analytic import AnalyticParams, AnalyticTracer, cable_width, snap
+from ltodo.perception.mask import cable_mask, check_rgb, chromaticity, colour_distance, colour_match
+from ltodo.perception.trace import (
+    Termination,
+    TraceResult,
+    is_retrace,
+    near_any,
+    near_edge,
+    resample,
+    retrace_start,
+)
+
+
+@dataclass(frozen=True)
+class TracerConfig:
+    """Geometry of the crops and the network width. Saved with the weights."""
+
+    crop_px: int = 32
+    crop_scale: float = 2.0  # image px per crop px
+    step_px: float = 16.0  # image px per step (training labels at step x U(0.8, 1.2))
+    history: int = 4  # conditioning points
+    base: int = 8  # channels of the first U-Net level
+    sigma: float = 1.0  # Gaussian label, crop px
+
+
+@dataclass(frozen=True)
+class LearnedParams:
+    """Inference tunables (pixels)."""
+
+    stop_prob: float = 0.2
+    edge_margin: float = 8.0
+    endpoint_radius: float = 15.0
+    max_steps: int = 400
+    init_steps: int = 4
+    snap_radius: float = 15.0
+    colour_weight: float = 0.7  # heatmap kept on cable of another colour than the start: 1 - this
+    max_backtracks: int = 3  # retries with the second-best peak after a detected retrace
+    threads: int = 1  # torch threads while tracing: one small crop per step gains nothing from more
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1),
+        nn.ReLU(inplace=True),
+    )
+
+
+class TinyUNet(nn.Module):
+    """Three-level U-Net: ``base``, 2x, 4x channels; one logit per input pixel."""
+
+    def __init__(self, cin: int = 3, base: int = 12) -> None:
+        super().__init__()
+        self.e1 = _block(cin, base)
+        self.e2 = _block(base, base * 2)
+        self.e3 = nn.Sequential(
+            nn.Conv2d(base * 2, base * 4, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(base * 4, base * 4, 3, padding=2, dilation=2),
+            nn.ReLU(inplace=True),
+        )
+        self.d2 = _block(base * 6, base * 2)
+        self.d1 = nn.Sequential(nn.Conv2d(base * 3, base, 3, padding=1), nn.ReLU(inplace=True))
+        self.out = nn.Conv2d(base, 1, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a = self.e1(x)
+        b = self.e2(F.max_pool2d(a, 2))
+        c = self.e3(F.max_pool2d(b, 2))
+        d = self.d2(torch.cat([F.interpolate(c, scale_factor=2.0), b], 1))
+        e = self.d1(torch.cat([F.interpolate(d, scale_factor=2.0), a], 1))
+        return self.out(e)[:, 0]
+
+
+def image_features(rgb: np.ndarray, dist: np.ndarray | None = None) -> torch.Tensor:
+    """(2, H, W) float32: grey level in 0..1 and colour distance from the table / 100 (clipped at 1.5).
+
+    ``dist``: a precomputed :func:`~ltodo.perception.mask.colour_distance` of ``rgb``."""
+    rgb = check_rgb(rgb)
+    grey = rgb.astype(np.float32).mean(-1) / 255.0
+    dist = colour_distance(rgb) if dist is None else dist
+    return torch.from_numpy(np.stack([grey, np.clip(dist / 100.0, 0.0, 1.5)]).astype(np.float32))
+
+
+def crop_grid(
+    cfg: TracerConfig,
+    centres: torch.Tensor,
+    angles: torch.Tensor,
+    hw: tuple[int, int],
+    flip: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sampling grids (B, S, S, 2) normalised for ``grid_sample``, and image pixels (B, S, S, 2).
+
+    Crop pixel (row i, col j) sits at ``centre + R(angle) @ ((j - c), (i - c)) * scale``."""
+    s = cfg.crop_px
+    c = (s - 1) / 2.0
+    j = (torch.arange(s, dtype=torch.float32) - c) * cfg.crop_scale
+    v, u = torch.meshgrid(j, j, indexing="ij")  # v rows (crop y), u cols (crop x)
+    u, v = u[None], v[None]
+    if flip is not None:
+        v = v * torch.where(flip, -1.0, 1.0)[:, None, None]
+    ca, sa = torch.cos(angles)[:, None, None], torch.sin(angles)[:, None, None]
+    x = centres[:, 0, None, None] + ca * u - sa * v
+    y = centres[:, 1, None, None] + sa * u + ca * v
+    h, w = hw
+    grid = torch.stack([(2 * x + 1) / w - 1, (2 * y + 1) / h - 1], -1)
+    return grid, torch.stack([x, y], -1)
+
+
+def to_crop(
+    cfg: TracerConfig,
+    pts: torch.Tensor,
+    centres: torch.Tensor,
+    angles: torch.Tensor,
+    flip: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Image pixels (B, K, 2) to crop pixels (col, row) of the crops of :func:`crop_grid`."""
+    d = pts - centres[:, None, :]
+    ca, sa = torch.cos(angles)[:, None], torch.sin(angles)[:, None]
+    u = (ca * d[..., 0] + sa * d[..., 1]) / cfg.crop_scale
+    v = (-sa * d[..., 0] + ca * d[..., 1]) / cfg.crop_scale
+    if flip is not None:
+        v = v * torch.where(flip, -1.0, 1.0)[:, None]
+    c = (cfg.crop_px - 1) / 2.0
+    return torch.stack([u + c, v + c], -1)
+
+
+def draw_history(cfg: TracerConfig, hist_crop: torch.Tensor) -> torch.Tensor:
+    """(B, S, S) trace channel from history points in crop pixels (B, K, 2), oldest first."""
+    s = cfg.crop_px
+    g = torch.arange(s, dtype=torch.float32)
+    yy, xx = torch.meshgrid(g, g, indexing="ij")
+    pix = torch.stack([xx, yy], -1).reshape(1, 1, -1, 2)  # (1, 1, P, 2)
+    a, b = hist_crop[:, :-1, None, :], hist_crop[:, 1:, None, :]  # (B, K-1, 1, 2)
+    ab = b - a
+    t = (((pix - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-6)).clamp(0, 1)
+    dist = (pix - (a + t[..., None] * ab)).norm(dim=-1)  # (B, K-1, P)
+    k = hist_crop.shape[1] - 1
+    inten = torch.linspace(0.5, 1.0, k)[None, :, None]
+    val = (inten * (dist < 1.5)).amax(1)
+    return val.reshape(-1, s, s)
+
+
+def make_input(
+    cfg: TracerConfig,
+    feats: torch.Tensor,
+    centres: torch.Tensor,
+    angles: torch.Tensor,
+    hist: torch.Tensor,
+    flip: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """(B, 3, S, S) network input. ``feats`` (2, H, W) or (B, 2, H, W); ``hist`` (B, K, 2) image px."""
+    if feats.ndim == 3:
+        feats = feats[None].expand(len(centres), -1, -1, -1)
+    grid, _ = crop_grid(cfg, centres, angles, feats.shape[-2:], flip)
+    img = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    trace = draw_history(cfg, to_crop(cfg, hist, centres, angles, flip))
+    return torch.cat([img, trace[:, None]], 1)
+
+
+class LearnedTracer:
+    """Autoregressive tracing with :class:`TinyUNet`; initialised by the analytic tracer."""
+
+    name = "learned"
+
+    def __init__(self, model: TinyUNet, cfg: TracerConfig, params: LearnedParams | None = None) -> None:
+        self.model = model.eval()
+        self.cfg = cfg
+        self.p = params or LearnedParams()
+
+    @classmethod
+    def load(cls, path: str | Path, params: LearnedParams | None = None) -> LearnedTracer:
+        """Load weights written by :func:`ltodo.perception.train.train`."""
+        ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
+        cfg = TracerConfig(**ckpt["config"])
+        model = TinyUNet(3, cfg.base)
+        model.load_state_dict(ckpt["model"])
+        return cls(model, cfg, params)
+
+    def save(self, path: str | Path) -> None:
+        torch.save({"config": asdict(self.cfg), "model": self.model.state_dict()}, Path(path))
+
+    @torch.no_grad()
+    def heatmap(
+        self, feats: torch.Tensor, centres: np.ndarray, angles: np.ndarray, hist: np.ndarray
+    ) -> np.ndarray:
+        """(B, S, S) probabilities for a batch of crops (several traces can step together)."""
+        x = make_input(
+            self.cfg,
+            feats,
+            torch.as_tensor(centres, dtype=torch.float32),
+            torch.as_tensor(angles, dtype=torch.float32),
+            torch.as_tensor(hist, dtype=torch.float32),
+        )
+        return torch.sigmoid(self.model(x)).numpy()
+
+    @torch.no_grad()
+    def _step(self, feats: torch.Tensor, at: np.ndarray, ang: float, hist: np.ndarray):
+        """Heatmap (S, S) of one crop and the image pixel (S, S, 2) under each crop pixel."""
+        cfg = self.cfg
+        centres = torch.tensor(at[None], dtype=torch.float32)
+        angles = torch.tensor([ang], dtype=torch.float32)
+        grid, pix = crop_grid(cfg, centres, angles, feats.shape[-2:])
+        img = F.grid_sample(feats[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        trace = draw_history(
+            cfg, to_crop(cfg, torch.tensor(hist[None], dtype=torch.float32), centres, angles)
+        )
+        x = torch.cat([img, trace[:, None]], 1)
+        return torch.sigmoid(self.model(x))[0].numpy(), pix[0].numpy()
+
+    def trace(
+        self,
+        rgb: np.ndarray,
+        start,
+        endpoints=None,
+        max_steps: int | None = None,
+        mask: np.ndarray | None = None,
+        feats: torch.Tensor | None = None,
+    ) -> TraceResult:
+        """Trace from ``start`` (x, y). Raises ValueError when ``start`` is not on a cable."""
+        threads = torch.get_num_threads()
+        torch.set_num_threads(self.p.threads)
+        try:
+            return self._trace(rgb, start, endpoints, max_steps, mask, feats)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _trace(self, rgb, start, endpoints, max_steps, mask, feats) -> TraceResult:
+        p, cfg = self.p, self.cfg
+        rgb = check_rgb(rgb)
+        if mask is None or feats is None:
+            dist = colour_distance(rgb)
+            mask = cable_mask(rgb, dist=dist) if mask is None else mask
+            feats = image_features(rgb, dist) if feats is None else feats
+        limit = max_steps or p.max_steps
+        start = np.asarray(start, dtype=np.float64).reshape(2)
+        s0 = snap(mask, start, p.snap_radius)
+        if s0 is None:
+            raise ValueError(f"start pixel ({start[0]:.1f}, {start[1]:.1f}) is not on a cable")
+        width = float(np.clip(cable_width(mask, s0), 4.0, 30.0))
+        chroma = chromaticity(rgb)
+        match = colour_match(chroma, mask, s0, width)
+        init = AnalyticTracer(AnalyticParams(max_steps=p.init_steps)).trace_mask(
+            mask, s0, endpoints, chroma=chroma
+        )
+        if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
+            return TraceResult(init.path, init.confidence, init.termination, self.name)
+        path = list(resample(init.path, cfg.step_px))
+        conf = [1.0] * len(path)
+        ends = None if endpoints is None else np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
+        term = Termination.STEP_LIMIT
+        s = cfg.crop_px
+        c = (s - 1) / 2.0
+        crop_mask = None
+        grid_y, grid_x = np.mgrid[0:s, 0:s]
+        alts: dict[int, tuple[np.ndarray, float]] = {}  # path index -> second-best point there
+        backtracks = 0
+        first = len(path)
+        for _ in range(max(0, limit - len(path))):
+            arr = np.asarray(path)
+            hist = resample(arr, cfg.step_px)[-cfg.history :]
+            if len(hist) < cfg.history:
+                hist = np.concatenate([np.repeat(hist[:1], cfg.history - len(hist), 0), hist])
+            d = arr[-1] - arr[-2]
+            ang = math.atan2(d[1], d[0])
+            prob, pix = self._step(feats, arr[-1], ang, hist)
+            xi = np.clip(np.rint(pix[..., 0]).astype(int), 0, mask.shape[1] - 1)
+            yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
+            crop_mask = mask[yi, xi]
+            prob = prob * crop_mask
+            # Prefer the start's colour where cables of other colours cross or touch this one;
+            # the stop test uses the plain peak (an under-crossing is another colour on top).
+            pk = float(prob.max())
+            prob = prob * (1.0 - p.colour_weight + p.colour_weight * match[yi, xi])
+            k = int(np.argmax(prob))
+            if pk < p.stop_prob:
+                term = (
+                    Termination.EDGE
+                    if near_edge(arr[-1], mask.shape, 2 * width + p.edge_margin)
+                    else Termination.ENDPOINT
+                )
+                break
+            ca, sa = math.cos(ang), math.sin(ang)
+
+            def to_image(k: int, prob=prob, ang=ang, ca=ca, sa=sa, arr=arr) -> np.ndarray:
+                r, col = divmod(k, s)
+                ra, rb, ca_, cb = max(0, r - 2), min(s, r + 3), max(0, col - 2), min(s, col + 3)
+                win = prob[ra:rb, ca_:cb]
+                gy, gx = np.mgrid[ra:rb, ca_:cb]
+                cy, cx = (win * gy).sum() / win.sum(), (win * gx).sum() / win.sum()
+                u, v = (cx - c) * cfg.crop_scale, (cy - c) * cfg.crop_scale
+                return arr[-1] + np.array([ca * u - sa * v, sa * u + ca * v])
+
+            q = to_image(k)
+            # The best clearly different peak, kept in case this step turns out to start a retrace.
+            r0, c0 = divmod(k, s)
+            other = np.where((grid_y - r0) ** 2 + (grid_x - c0) ** 2 > 16, prob, 0.0)
+            k2 = int(np.argmax(other))
+            if other.flat[k2] >= p.stop_prob * (1.0 - p.colour_weight):
+                alts[len(path)] = (to_image(k2), float(other.flat[k2]))
+            path.append(q)
+            conf.append(pk)
+            if near_edge(q, mask.shape, p.edge_margin):
+                term = Termination.EDGE
+                break
+            if ends is not None:
+                j = near_any(q, ends, p.endpoint_radius)
+                if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius:
+                    term = Termination.ENDPOINT
+                    break
+            radius = max(0.6 * width, 4.0)
+            if is_retrace(np.asarray(path), radius=radius, window=3 * cfg.step_px, skip=3 * cfg.step_px):
+                # Backtrack: take the second-best peak at the step that started the retrace (or
+                # one of the two before it), at most ``max_backtracks`` times per trace.
+                i = retrace_start(np.asarray(path), radius, 3 * cfg.step_px)
+                tries = [j for j in (i, i - 1, i - 2) if j >= first and j in alts]
+                if backtracks >= p.max_backtracks or not tries:
+                    term = Termination.RETRACE
+                    break
+                j = tries[0]
+                backtracks += 1
+                alt, pa = alts.pop(j)
+                del path[j:], conf[j:]
+                for key in [key for key in alts if key >= j]:
+                    del alts[key]
+                path.append(alt)
+                conf.append(pa * 0.5)
+        return TraceResult(np.asarray(path), np.asarray(conf), term, self.name)
+
+
+def reference_net() -> nn.Module:
+    """Untrained U-Net with a ResNet-34 encoder (the reference's size), for timing only.
+
+    Encoder: 7x7 stem (64), max-pool, BasicBlock stages [3, 4, 6, 3] with 64/128/256/512 channels;
+    decoder: five upsampling stages of 256/128/64/32/16 channels with skip connections, 1 output."""
+
+    class Basic(nn.Module):
+        def __init__(self, cin: int, cout: int, stride: int) -> None:
+            super().__init__()
+            self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+            self.b1 = nn.BatchNorm2d(cout)
+            self.c2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+            self.b2 = nn.BatchNorm2d(cout)
+            self.down = None
+            if stride != 1 or cin != cout:
+                self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+        def forward(self, x):
+            y = self.b2(self.c2(F.relu(self.b1(self.c1(x)))))
+            return F.relu(y + (x if self.down is None else self.down(x)))
+
+    class Ref(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU())
+            chans, blocks = [64, 128, 256, 512], [3, 4, 6, 3]
+            layers, cin = [], 64
+            for i, (c, n) in enumerate(zip(chans, blocks, strict=True)):
+                stage = [Basic(cin, c, 1 if i == 0 else 2)] + [Basic(c, c, 1) for _ in range(n - 1)]
+                layers.append(nn.Sequential(*stage))
+                cin = c
+            self.layers = nn.ModuleList(layers)
+            skips = [256, 128, 64, 64, 0]
+            dec, cin = [], 512
+            for c, sk in zip([256, 128, 64, 32, 16], skips, strict=True):
+                dec.append(
+                    nn.Sequential(
+                        nn.Conv2d(cin + sk, c, 3, 1, 1, bias=False),
+                        nn.BatchNorm2d(c),
+                        nn.ReLU(),
+                        nn.Conv2d(c, c, 3, 1, 1, bias=False),
+                        nn.BatchNorm2d(c),
+                        nn.ReLU(),
+                    )
+                )
+                cin = c
+            self.dec = nn.ModuleList(dec)
+            self.head = nn.Conv2d(16, 1, 3, 1, 1)
+
+        def forward(self, x):
+            feats = []
+            x0 = self.stem(x)  # /2
+            feats.append(x0)
+            x = F.max_pool2d(x0, 3, 2, 1)  # /4
+            for i, layer in enumerate(self.layers):
+                x = layer(x)
+                if i < 3:
+                    feats.append(x)
+            skips = [feats[3], feats[2], feats[1], feats[0], None]
+            for block, sk in zip(self.dec, skips, strict=True):
+                x = F.interpolate(x, scale_factor=2.0)
+                if sk is not None:
+                    x = torch.cat([x, sk], 1)
+                x = block(x)
+            return self.head(x)
+
+    return Ref().eval()

@@ -1,0 +1,91 @@
+"""Cable mask from an RGB image: colour distance from a local background estimate.
+
+The background (table) is estimated as the per-block median colour on a coarse grid, so uneven
+lighting and a textured table are absorbed; a pixel is cable when its colour is at least
+``threshold`` 8-bit levels (Euclidean, RGB) away from the background there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def check_rgb(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` as an (H, W, 3) uint8 array, or ValueError saying what is wrong."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB image, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"expected uint8 RGB, got {rgb.dtype}")
+    if rgb.shape[0] < 16 or rgb.shape[1] < 16:
+        raise ValueError(f"image too small: {rgb.shape[1]} x {rgb.shape[0]}")
+    return rgb
+
+
+def background(rgb: np.ndarray, block: int = 48) -> np.ndarray:
+    """(H, W, 3) float estimate of the table colour: per-block medians, bilinearly upsampled."""
+    rgb = check_rgb(rgb)
+    h, w = rgb.shape[:2]
+    gh, gw = max(1, h // block), max(1, w // block)
+    bh, bw = h // gh, w // gw
+    # Every 4th pixel of each block is plenty for a median, and 16x cheaper.
+    blocks = rgb[: gh * bh, : gw * bw].reshape(gh, bh, gw, bw, 3)[:, ::4, :, ::4].astype(np.float32)
+    med = np.median(blocks.transpose(0, 2, 1, 3, 4).reshape(gh, gw, -1, 3), axis=2)
+    glob = np.median(med.reshape(-1, 3), axis=0)
+    # A block mostly covered by cable has a median far from its neighbours: use the global value.
+    far = np.linalg.norm(med - glob, axis=-1) > 40
+    med[far] = glob
+    ys = np.clip((np.arange(h) + 0.5) / bh - 0.5, 0, gh - 1)
+    xs = np.clip((np.arange(w) + 0.5) / bw - 0.5, 0, gw - 1)
+    y0, x0 = np.floor(ys).astype(int), np.floor(xs).astype(int)
+    y1, x1 = np.minimum(y0 + 1, gh - 1), np.minimum(x0 + 1, gw - 1)
+    fy = (ys - y0).astype(np.float32)[:, None, None]
+    fx = (xs - x0).astype(np.float32)[None, :, None]
+    med = med.astype(np.float32)
+    rows = med[:, x0] * (1 - fx) + med[:, x1] * fx  # (gh, W, 3): separable bilinear upsampling
+    return rows[y0] * (1 - fy) + rows[y1] * fy
+
+
+def colour_distance(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) float32: Euclidean RGB distance (8-bit levels) of each pixel from the local background."""
+    rgb = check_rgb(rgb)
+    diff = rgb.astype(np.float32) - background(rgb).astype(np.float32)
+    return np.sqrt((diff * diff).sum(-1))
+
+
+def cable_mask(rgb: np.ndarray, threshold: float = 45.0, dist: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool: pixels whose colour differs from the local background by ``threshold`` levels.
+
+    ``dist``: a precomputed :func:`colour_distance` of ``rgb`` (the learned tracer shares it)."""
+    dist = colour_distance(rgb) if dist is None else dist
+    m = dist > threshold
+    # Close pin-holes (shading, bands): a pixel with 3+ of its 4 neighbours on is on.
+    p = np.pad(m, 1)
+    n = p[:-2, 1:-1].astype(np.uint8) + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:]
+    return m | (n >= 3)
+
+
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32: ``rgb / (r + g + b)``, unchanged by shading (brightness) of a cable."""
+    f = check_rgb(rgb).astype(np.float32) + 1.0
+    return f / f.sum(-1, keepdims=True)
+
+
+def colour_match(
+    chroma: np.ndarray, mask: np.ndarray, at: np.ndarray, radius: float, scale: float = 0.04
+) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: how close each pixel's chromaticity is to that of the cable at ``at``.
+
+    The cable's colour is the median chromaticity of the mask pixels within ``radius`` of ``at``;
+    similarity is ``exp(-(d / scale)^2)`` of the chromaticity distance ``d``. Tracers use it to
+    prefer their own cable where cables of other colours cross or run alongside it."""
+    h, w = mask.shape
+    r = int(np.ceil(radius))
+    x, y = int(round(at[0])), int(round(at[1]))
+    ya, yb, xa, xb = max(0, y - r), min(h, y + r + 1), max(0, x - r), min(w, x + r + 1)
+    sel = mask[ya:yb, xa:xb] > 0.5
+    if not sel.any():
+        return np.ones((h, w), np.float32)
+    ref = np.median(chroma[ya:yb, xa:xb][sel], axis=0)
+    d2 = ((chroma - ref) ** 2).sum(-1)
+    return np.exp(-d2 / (scale * scale)).astype(np.float32)

@@ -1,0 +1,87 @@
+"""Trace every cable of an image: mask, endpoints (unless starts are given), one trace per start.
+
+Example::
+
+    from ltodo.perception.pipeline import trace_image
+    out = trace_image(rgb, tracer="analytic")
+    [t.termination for t in out.traces], out.endpoints
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ltodo.perception.analytic import AnalyticTracer, snap
+from ltodo.perception.endpoints import detect_endpoints
+from ltodo.perception.mask import cable_mask, check_rgb
+from ltodo.perception.trace import TraceResult
+
+TRACERS = ("analytic", "learned")
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
+
+
+class StartOffCable(ValueError):
+    """A requested start pixel is not on (or near) a cable."""
+
+
+@dataclass
+class ImageTraces:
+    """Traces of one image and the endpoints that were detected (or given)."""
+
+    traces: list[TraceResult]
+    endpoints: np.ndarray  # (K, 2)
+
+
+_cache: dict[str, object] = {}
+
+
+def get_tracer(kind: str, weights: str | Path | None = None):
+    """A tracer by name (``analytic`` or ``learned``); learned ones are loaded once and cached."""
+    if kind == "analytic":
+        return AnalyticTracer()
+    if kind == "learned":
+        path = str(weights or DEFAULT_WEIGHTS)
+        if path not in _cache:
+            from ltodo.perception.learned import LearnedTracer
+
+            _cache[path] = LearnedTracer.load(path)
+        return _cache[path]
+    raise ValueError(f"unknown tracer {kind!r}; expected one of {', '.join(TRACERS)}")
+
+
+def trace_image(
+    rgb: np.ndarray,
+    starts=None,
+    tracer: str = "analytic",
+    max_steps: int | None = None,
+    weights: str | Path | None = None,
+    snap_radius: float = 15.0,
+) -> ImageTraces:
+    """Trace from each of ``starts`` ((K, 2) pixels) or, when None/empty, from detected endpoints.
+
+    With detected endpoints, an endpoint already reached by an earlier trace is not traced again.
+    Raises ValueError for a bad image and :class:`StartOffCable` for a start off every cable."""
+    rgb = check_rgb(rgb)
+    t = get_tracer(tracer, weights)
+    mask = cable_mask(rgb)
+    ends = detect_endpoints(mask)
+    given = starts is not None and len(starts) > 0
+    if given:
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        for s in starts:
+            if not np.all(np.isfinite(s)) or snap(mask, s, snap_radius) is None:
+                raise StartOffCable(f"start pixel ({s[0]:.1f}, {s[1]:.1f}) is not on a cable")
+    else:
+        starts = ends
+    traces: list[TraceResult] = []
+    done: list[np.ndarray] = []
+    for s in starts:
+        if not given and any(np.linalg.norm(s - d) < 30.0 for d in done):
+            continue
+        r = t.trace(rgb, s, endpoints=ends, max_steps=max_steps, mask=mask)
+        traces.append(r)
+        done.append(r.path[-1])
+    return ImageTraces(traces, ends)

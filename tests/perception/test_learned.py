@@ -1,0 +1,95 @@
+"""Learned tracer: crop geometry, a few training steps (resumable), tracing mechanics, weights."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ltodo.perception.learned import (
+    LearnedTracer,
+    TinyUNet,
+    TracerConfig,
+    crop_grid,
+    image_features,
+    make_input,
+    to_crop,
+)
+from ltodo.perception.trace import Termination
+from ltodo.perception.train import TrainImage, TrainSettings, make_batch, train
+
+WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
+
+
+def test_crop_geometry_round_trip():
+    cfg = TracerConfig()
+    centres = torch.tensor([[100.0, 80.0]])
+    ang = torch.tensor([0.7])
+    _, pix = crop_grid(cfg, centres, ang, (200, 300))
+    c = (cfg.crop_px - 1) / 2
+    # the crop centre is the centre point; +x in the crop is the heading
+    mid = pix[0, cfg.crop_px // 2, cfg.crop_px // 2].numpy()
+    assert np.allclose(
+        mid,
+        [
+            100 + 0.5 * cfg.crop_scale * math.cos(0.7) - 0.5 * cfg.crop_scale * math.sin(0.7),
+            80 + 0.5 * cfg.crop_scale * math.sin(0.7) + 0.5 * cfg.crop_scale * math.cos(0.7),
+        ],
+        atol=1e-4,
+    )
+    ahead = centres + 16 * torch.tensor([[math.cos(0.7), math.sin(0.7)]])
+    uv = to_crop(cfg, ahead[:, None], centres, ang)[0, 0].numpy()
+    assert np.allclose(uv, [c + 16 / cfg.crop_scale, c], atol=1e-4)
+    i, j = int(round(uv[1])), int(round(uv[0]))
+    assert np.linalg.norm(pix[0, i, j].numpy() - ahead[0].numpy()) < cfg.crop_scale
+
+
+def test_input_and_output_shapes(scene):
+    cfg = TracerConfig()
+    feats = image_features(scene.rgb)
+    assert feats.shape == (2, *scene.rgb.shape[:2])
+    hist = torch.tensor(scene.cables[0].pixels[[0, 8, 16, 24]][None], dtype=torch.float32)
+    x = make_input(cfg, feats, hist[:, -1], torch.tensor([0.0]), hist)
+    assert x.shape == (1, 3, cfg.crop_px, cfg.crop_px)
+    assert x[0, 2].max() == 1.0  # the trace channel is drawn
+    assert TinyUNet(3, cfg.base)(x).shape == (1, cfg.crop_px, cfg.crop_px)
+
+
+def test_batches_are_seeded(scene):
+    cfg = TracerConfig()
+    from ltodo.perception.train import _Pool
+
+    pool = _Pool([TrainImage(scene.rgb, [c.pixels for c in scene.cables])])
+    a = make_batch(pool, cfg, 8, np.random.default_rng(1))
+    b = make_batch(pool, cfg, 8, np.random.default_rng(1))
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert a[1].shape == (8, cfg.crop_px, cfg.crop_px)
+
+
+def test_training_runs_resumes_and_traces(tmp_path, scene):
+    images = [TrainImage(scene.rgb, [c.pixels for c in scene.cables])]
+    st = TrainSettings(steps=4, batch=8, checkpoint_every=2, threads=1)
+    m = train(images, tmp_path, st, progress=False)
+    assert (tmp_path / "tracer.pt").exists() and m["steps"] == 4
+    first = torch.load(tmp_path / "tracer.pt", weights_only=True)["model"]
+    # resume: a finished checkpoint gives back the same weights without training again
+    train(images, tmp_path, st, progress=False)
+    again = torch.load(tmp_path / "tracer.pt", weights_only=True)["model"]
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    tracer = LearnedTracer.load(tmp_path / "tracer.pt")
+    r = tracer.trace(scene.rgb, scene.cables[0].pixels[0], max_steps=12)
+    assert isinstance(r.termination, Termination) and len(r.path) == len(r.confidence) >= 2
+    with pytest.raises(ValueError, match="not on a cable"):
+        tracer.trace(scene.rgb, (1.0, 1.0))
+
+
+@pytest.mark.skipif(not WEIGHTS.exists(), reason="no shipped weights")
+def test_shipped_weights_trace_a_cable(scene):
+    assert WEIGHTS.stat().st_size < 5 * 1024 * 1024
+    tracer = LearnedTracer.load(WEIGHTS)
+    c = scene.cables[0]
+    r = tracer.trace(scene.rgb, c.pixels[0])
+    assert np.linalg.norm(r.path[-1] - c.pixels[-1]) < 30, (r.termination, r.path[-1], c.pixels[-1])
