@@ -55,6 +55,44 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+def start_simulator(router: str, instance: str, scenario: str) -> subprocess.Popen:
+    """The simulator service as a client of ``router`` (lockstep, the default)."""
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.simulator",
+            "--connect",
+            router,
+            "--instance",
+            instance,
+            "--scenario",
+            scenario,
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+
+def wait_ready(bus, key: str, timeout: float = 120.0):
+    """Poll a status key until it answers READY; returns the ServiceStatus."""
+    from ltodo_msgs import health_pb2
+    from services.runtime.bus import BusError
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            (s,) = bus.query(key, None, health_pb2.ServiceStatus, timeout=1.0)
+            if s.state == health_pb2.SERVICE_STATE_READY:
+                return s
+        except BusError:
+            pass
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{key} not ready")
+        time.sleep(0.2)
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     """A Python Zenoh router on a free loopback port; yields its endpoint."""

@@ -7,17 +7,12 @@ two points about the commanded distance further apart than before."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import time
-
 import numpy as np
 import pytest
 
-from ltodo_msgs import common_pb2, health_pb2, motion_pb2, sim_pb2
+from ltodo_msgs import common_pb2, motion_pb2, sim_pb2
 from services.executor_client import ExecutorClient
-from services.runtime.bus import BusError
-from tests.conftest import REPO, stop_process
+from tests.conftest import start_simulator, stop_process, wait_ready
 
 pytestmark = pytest.mark.usefixtures("executor")
 
@@ -27,40 +22,11 @@ TOP_DOWN = common_pb2.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0)  # tool z axis poin
 
 @pytest.fixture
 def simulator(router):
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.simulator",
-            "--connect",
-            router,
-            "--instance",
-            "sim-prim",
-            "--scenario",
-            "overhand",
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_simulator(router, "sim-prim", "overhand")
     try:
         yield proc
     finally:
         stop_process(proc)
-
-
-def _wait_ready(bus, key, timeout=120.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            (s,) = bus.query(key, None, health_pb2.ServiceStatus, timeout=1.0)
-            if s.state == health_pb2.SERVICE_STATE_READY:
-                return s
-        except BusError:
-            pass
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{key} not ready")
-        time.sleep(0.2)
 
 
 def _centreline(bus) -> np.ndarray:
@@ -88,7 +54,7 @@ def _grasp(arm: int, p: np.ndarray) -> motion_pb2.GraspTarget:
 
 def test_cage_pinch_dilation_pulls_the_cable_points_apart(bus, simulator):
     try:
-        _wait_ready(bus, "ltodo/status/simulator/sim-prim")
+        wait_ready(bus, "ltodo/status/simulator/sim-prim")
     except TimeoutError:
         if simulator.poll() is not None:
             raise RuntimeError(f"simulator exited: {simulator.stderr.read().decode()[-2000:]}") from None

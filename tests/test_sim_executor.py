@@ -5,8 +5,6 @@ setpoint, and the simulated arms end where the move was commanded."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import threading
 import time
 
@@ -14,54 +12,24 @@ import numpy as np
 import pytest
 
 from ltodo import yumi
-from ltodo_msgs import health_pb2, motion_pb2, sim_pb2
+from ltodo_msgs import motion_pb2, sim_pb2
 from services.executor_client import ExecutorClient
-from services.runtime.bus import BusError
-from tests.conftest import REPO, stop_process
+from tests.conftest import start_simulator, stop_process, wait_ready
 
 pytestmark = pytest.mark.usefixtures("executor")
 
 
 @pytest.fixture
 def simulator(router):
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.simulator",
-            "--connect",
-            router,
-            "--instance",
-            "sim-test",
-            "--scenario",
-            "",
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_simulator(router, "sim-test", "")
     try:
         yield proc
     finally:
         stop_process(proc)
 
 
-def _wait_ready(bus, key, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            (s,) = bus.query(key, None, health_pb2.ServiceStatus, timeout=1.0)
-            if s.state == health_pb2.SERVICE_STATE_READY:
-                return s
-        except BusError:
-            pass
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{key} not ready")
-        time.sleep(0.2)
-
-
 def test_setpoints_drive_the_simulated_robot_in_lockstep(bus, simulator):
-    _wait_ready(bus, "ltodo/status/simulator/sim-test")
+    wait_ready(bus, "ltodo/status/simulator/sim-test")
     latest: dict[str, object] = {}
     lock = threading.Lock()
 

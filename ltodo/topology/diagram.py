@@ -166,12 +166,14 @@ class LinkDiagram:
 # geometry ----------------------------------------------------------------------------------------
 
 
-def _check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+def _check_points(points: np.ndarray, name: str = "points", dims: int = 3) -> np.ndarray:
+    """``points`` as a float ``(N, dims)`` array with N >= 2 and finite values, or a ValueError
+    that names ``name`` and what is wrong."""
     arr = np.asarray(points)
     if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
-        raise ValueError(f"{name} must be a numeric array of shape (N, 3), got dtype {arr.dtype}")
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {arr.shape}")
+        raise ValueError(f"{name} must be a numeric array of shape (N, {dims}), got dtype {arr.dtype}")
+    if arr.ndim != 2 or arr.shape[1] != dims:
+        raise ValueError(f"{name} must have shape (N, {dims}), got {arr.shape}")
     if arr.shape[0] < 2:
         raise ValueError(f"{name} needs at least 2 points, got {arr.shape[0]}")
     arr = arr.astype(float)

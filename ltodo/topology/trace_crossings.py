@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ltodo.topology.diagram import crossings_from_polylines
+from ltodo.topology.diagram import _check_points, crossings_from_polylines
 from ltodo.topology.gauss import open_code_is_planar
 
 
@@ -97,18 +97,7 @@ class TraceVisit:
 
 
 def _check_trace(trace: np.ndarray, name: str) -> np.ndarray:
-    arr = np.asarray(trace)
-    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
-        raise ValueError(f"{name} must be a numeric array of shape (N, 2), got dtype {arr.dtype}")
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"{name} must have shape (N, 2), got {arr.shape}")
-    if arr.shape[0] < 2:
-        raise ValueError(f"{name} needs at least 2 points, got {arr.shape[0]}")
-    arr = arr.astype(float)
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argwhere(~np.isfinite(arr))[0][0])
-        raise ValueError(f"{name} has a NaN or infinite coordinate (first at point {bad})")
-    return arr
+    return _check_points(trace, name, dims=2)
 
 
 def _merge_clusters(raw: list[list[dict]], tol: float) -> list[list[dict]]:
