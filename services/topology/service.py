@@ -179,6 +179,7 @@ class Topology(Service):
     name = "topology"
     config_class = TopologyConfig
     declarations = [Declaration(KEY, "queryable")]
+    capabilities = ["crossings", "cancellation", "knot_verdict", "grasps"]
 
     def __init__(self, classifier: OverUnderClassifier | None = None) -> None:
         self.classifier = classifier
@@ -188,6 +189,8 @@ class Topology(Service):
         if self.classifier is None and path:
             self.classifier = load_classifier(path)
         ctx.details["classifier"] = type(self.classifier).__name__ if self.classifier else "none"
+        if self.classifier is not None:  # over/under of self-crossings needs the classifier
+            self.capabilities = [*type(self).capabilities, "over_under"]
         ctx.queryable(KEY, lambda req: handle(req, self.classifier))
 
 
