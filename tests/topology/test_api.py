@@ -15,7 +15,19 @@ PUBLIC = {
     "from_dt", "identify", "is_knotted", "jones", "kauffman_bracket", "simplify",
 }  # fmt: skip
 
-MODULES = ["laurent", "gauss", "diagram", "simplify", "polynomials", "invariants", "table", "curves"]
+PUBLIC |= {  # the cable-state pipeline
+    "CableState", "Cancellation", "Crossing", "CrossingParameters", "Grasp", "GraspParameters",
+    "KnotAnalysis", "KnotVerdict", "OverUnderClassifier", "PotentialKnot", "TraceVisit",
+    "analyze_crossings", "analyze_knots", "analyze_traces", "cage_pinch_points", "cancel",
+    "correct_crossings", "crossings_from_trace", "crossings_from_traces", "posterior_over",
+    "potential_knots",
+}  # fmt: skip
+
+MODULES = [
+    "laurent", "gauss", "diagram", "simplify", "polynomials", "invariants", "table", "curves",
+    "crossing", "trace_crossings", "correction", "cancellation", "knots", "grasps", "cable_state",
+    "calibration", "classifier",
+]  # fmt: skip
 
 
 def test_public_api():
