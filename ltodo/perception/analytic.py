@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ltodo.perception.mask import cable_mask, chromaticity, colour_match
+from ltodo.perception.mask import ColourMatch, cable_mask, colour_match, colour_match_at
 from ltodo.perception.trace import Termination, TraceResult, arc_length, is_retrace, near_any, near_edge
 
 
@@ -149,7 +149,7 @@ class AnalyticTracer:
     ) -> TraceResult:
         """Trace the cable through ``start`` (x, y) in an RGB image (``mask``: reuse a cable mask)."""
         mask = cable_mask(rgb) if mask is None else mask
-        return self.trace_mask(mask, start, endpoints, max_steps, heading, chroma=chromaticity(rgb))
+        return self.trace_mask(mask, start, endpoints, max_steps, heading, rgb=rgb)
 
     def trace_mask(
         self,
@@ -159,10 +159,14 @@ class AnalyticTracer:
         max_steps: int | None = None,
         heading=None,
         chroma: np.ndarray | None = None,
+        rgb: np.ndarray | None = None,
+        match: ColourMatch | np.ndarray | None = None,
     ) -> TraceResult:
         """Trace on a precomputed (H, W) mask. ``heading`` (dx, dy) fixes the first direction;
         with ``chroma`` (:func:`~ltodo.perception.mask.chromaticity` of the image) a step over
-        cable of another colour than the start's costs ``colour_weight``.
+        cable of another colour than the start's costs ``colour_weight``; ``rgb`` does the same
+        more cheaply (colour evaluated only where the tracer looks), and ``match`` gives the start
+        cable's colour match directly (:func:`~ltodo.perception.mask.colour_match_at`).
 
         Raises ValueError when ``start`` is not within ``snap_radius`` of cable."""
         p = self.p
@@ -180,7 +184,13 @@ class AnalyticTracer:
         s0 = _centre(mask, s0[None], np.array([[1.0, 0.0]]), width)[0]
         s0 = _centre(mask, s0[None], np.array([[0.0, 1.0]]), width)[0]
         steps = np.maximum(np.array(p.steps) * width, p.min_step)
-        self._match = None if chroma is None else colour_match(chroma, mask, s0, width)
+        if match is not None:
+            self._match = match
+        elif rgb is not None:
+            self._match = colour_match_at(rgb, mask, s0, width)
+        else:
+            self._match = None if chroma is None else colour_match(chroma, mask, s0, width)
+        own_match = self._match
         ends = None if endpoints is None else np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
         limit = max_steps or p.max_steps
         path = [s0]
@@ -224,7 +234,7 @@ class AnalyticTracer:
             margin = score[best] - score[alt[0]] if alt else 2.0
             loop = None
             if alt and u is not None and p.loop_steps > 0:
-                loop = self._loop(mask, cur, q[best], q[alt[0]], width, chroma)
+                loop = self._loop(mask, cur, q[best], q[alt[0]], width, own_match)
                 if loop is not None:  # a loop around cable already traced is a retrace, not a loop
                     xi = np.clip(np.rint(loop.path[:, 0]).astype(int), 0, mask.shape[1] - 1)
                     yi = np.clip(np.rint(loop.path[:, 1]).astype(int), 0, mask.shape[0] - 1)
@@ -260,14 +270,14 @@ class AnalyticTracer:
                 break
         return TraceResult(np.asarray(path), np.asarray(conf), term, self.name)
 
-    def _loop(self, mask, cur, best, alt, width, chroma) -> TraceResult | None:
+    def _loop(self, mask, cur, best, alt, width, match) -> TraceResult | None:
         """The loop that starts with the turn ``cur -> alt`` and comes back across the step
         ``cur -> best`` (the crossing where it closes), or None. The reference's and a plain greedy
         tracer's "skips a loop" failure: at the loop's own crossing going straight looks best."""
         p = self.p
         sub = AnalyticTracer(replace(p, loop_steps=0, max_steps=p.loop_steps))
         try:
-            r = sub.trace_mask(mask, alt, heading=alt - cur, chroma=chroma)
+            r = sub.trace_mask(mask, alt, heading=alt - cur, match=match)
         except ValueError:
             return None
         seg = best - cur

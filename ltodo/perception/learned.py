@@ -40,7 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ltodo.perception.analytic import AnalyticParams, AnalyticTracer, cable_width, snap
-from ltodo.perception.mask import cable_mask, check_rgb, chromaticity, colour_distance, colour_match
+from ltodo.perception.mask import ColourMatch, cable_mask, check_rgb, colour_distance, colour_match_at
 from ltodo.perception.trace import (
     Termination,
     TraceResult,
@@ -76,6 +76,7 @@ class LearnedParams:
     snap_radius: float = 15.0
     colour_weight: float = 0.7  # heatmap kept on cable of another colour than the start: 1 - this
     max_backtracks: int = 3  # retries with the second-best peak after a detected retrace
+    max_fallbacks: int = 8  # analytic steps taken where the network's peak is below stop_prob
     threads: int = 1  # torch threads while tracing: one small crop per step gains nothing from more
 
 
@@ -200,6 +201,22 @@ def make_input(
     return torch.cat([img, trace[:, None]], 1)
 
 
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(C, *x.shape) bilinear samples of ``img`` (C, H, W) at pixel centres ``x``, ``y``; zero
+    outside the image (``grid_sample(..., padding_mode="zeros", align_corners=False)``)."""
+    _, h, w = img.shape
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = x - x0, y - y0
+    out = np.zeros((img.shape[0], *x.shape), dtype=np.float64)
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            xi, yi = x0 + dx, y0 + dy
+            ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+            vals = img[:, np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
+            out += vals * (wx * wy * ok)
+    return out
+
+
 class LearnedTracer:
     """Autoregressive tracing with :class:`TinyUNet`; initialised by the analytic tracer."""
 
@@ -209,6 +226,7 @@ class LearnedTracer:
         self.model = model.eval()
         self.cfg = cfg
         self.p = params or LearnedParams()
+        self._uv: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def load(cls, path: str | Path, params: LearnedParams | None = None) -> LearnedTracer:
@@ -236,19 +254,73 @@ class LearnedTracer:
         )
         return torch.sigmoid(self.model(x)).numpy()
 
-    @torch.no_grad()
-    def _step(self, feats: torch.Tensor, at: np.ndarray, ang: float, hist: np.ndarray):
-        """Heatmap (S, S) of one crop and the image pixel (S, S, 2) under each crop pixel."""
+    def crop_input(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
+        """One crop's network input (3, S, S) and the image pixel (S, S, 2) under each crop pixel.
+
+        The same numbers as :func:`make_input` (a test checks), in plain numpy: for one small crop
+        per step, torch's per-call overhead (meshgrid, grid_sample set-up) costs more than the
+        arithmetic."""
         cfg = self.cfg
-        centres = torch.tensor(at[None], dtype=torch.float32)
-        angles = torch.tensor([ang], dtype=torch.float32)
-        grid, pix = crop_grid(cfg, centres, angles, feats.shape[-2:])
-        img = F.grid_sample(feats[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        trace = draw_history(
-            cfg, to_crop(cfg, torch.tensor(hist[None], dtype=torch.float32), centres, angles)
+        s = cfg.crop_px
+        if self._uv is None:
+            j = (np.arange(s, dtype=np.float64) - (s - 1) / 2.0) * cfg.crop_scale
+            v, u = np.meshgrid(j, j, indexing="ij")
+            g = np.arange(s, dtype=np.float64)
+            yy, xx = np.meshgrid(g, g, indexing="ij")
+            self._uv = (u, v, np.stack([xx.ravel(), yy.ravel()], 1))
+        u, v, pix_c = self._uv
+        ca, sa = math.cos(ang), math.sin(ang)
+        x = at[0] + ca * u - sa * v
+        y = at[1] + sa * u + ca * v
+        img = _bilinear(feats, x, y)
+        c = (s - 1) / 2.0
+        d = np.asarray(hist, dtype=np.float64) - at
+        hc = np.stack(
+            [
+                (ca * d[:, 0] + sa * d[:, 1]) / cfg.crop_scale + c,
+                (-sa * d[:, 0] + ca * d[:, 1]) / cfg.crop_scale + c,
+            ],
+            1,
         )
-        x = torch.cat([img, trace[:, None]], 1)
-        return torch.sigmoid(self.model(x))[0].numpy(), pix[0].numpy()
+        a, b = hc[:-1], hc[1:]
+        ab = b - a
+        t = np.clip(
+            ((pix_c[None] - a[:, None]) * ab[:, None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-6)[:, None],
+            0,
+            1,
+        )
+        dist = np.linalg.norm(pix_c[None] - (a[:, None] + t[..., None] * ab[:, None]), axis=-1)
+        inten = np.linspace(0.5, 1.0, len(hc) - 1)[:, None]
+        trace = (inten * (dist < 1.5)).max(0).reshape(s, s)
+        inp = np.concatenate([img, trace[None]], 0).astype(np.float32)
+        return inp, np.stack([x, y], -1)
+
+    @torch.inference_mode()
+    def _step(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
+        """Heatmap (S, S) of one crop and the image pixel (S, S, 2) under each crop pixel."""
+        inp, pix = self.crop_input(feats, at, ang, hist)
+        return torch.sigmoid(self.model(torch.from_numpy(inp)[None]))[0].numpy(), pix
+
+    def _fallback_step(
+        self, mask: np.ndarray, arr: np.ndarray, width: float, match: ColourMatch
+    ) -> np.ndarray | None:
+        """One analytic step from the end of ``arr`` along its heading, or None when the mask ends
+        there or the step lands on cable this trace has already covered (a retrace, not a way on)."""
+        d = arr[-1] - arr[-2]
+        sub = AnalyticTracer(AnalyticParams(max_steps=2))
+        try:
+            r = sub.trace_mask(mask, arr[-1], heading=d, match=match)
+        except ValueError:
+            return None
+        if r.termination != Termination.STEP_LIMIT or len(r.path) < 2:
+            return None
+        q = r.path[1]
+        if np.linalg.norm(q - arr[-1]) < 0.5 * self.cfg.step_px:
+            return None
+        old = resample(arr[:-2], 2.0) if len(arr) > 3 else arr[:1]
+        if np.sqrt(((old - q) ** 2).sum(1)).min() < max(0.8 * width, 5.0):
+            return None
+        return q
 
     def trace(
         self,
@@ -274,16 +346,16 @@ class LearnedTracer:
             dist = colour_distance(rgb)
             mask = cable_mask(rgb, dist=dist) if mask is None else mask
             feats = image_features(rgb, dist) if feats is None else feats
+        fnp = feats.numpy() if isinstance(feats, torch.Tensor) else np.asarray(feats, dtype=np.float32)
         limit = max_steps or p.max_steps
         start = np.asarray(start, dtype=np.float64).reshape(2)
         s0 = snap(mask, start, p.snap_radius)
         if s0 is None:
             raise ValueError(f"start pixel ({start[0]:.1f}, {start[1]:.1f}) is not on a cable")
         width = float(np.clip(cable_width(mask, s0), 4.0, 30.0))
-        chroma = chromaticity(rgb)
-        match = colour_match(chroma, mask, s0, width)
+        match = colour_match_at(rgb, mask, s0, width)
         init = AnalyticTracer(AnalyticParams(max_steps=p.init_steps)).trace_mask(
-            mask, s0, endpoints, chroma=chroma
+            mask, s0, endpoints, match=match
         )
         if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
@@ -297,6 +369,7 @@ class LearnedTracer:
         grid_y, grid_x = np.mgrid[0:s, 0:s]
         alts: dict[int, tuple[np.ndarray, float]] = {}  # path index -> second-best point there
         backtracks = 0
+        fallbacks = 0
         first = len(path)
         for _ in range(max(0, limit - len(path))):
             arr = np.asarray(path)
@@ -305,7 +378,7 @@ class LearnedTracer:
                 hist = np.concatenate([np.repeat(hist[:1], cfg.history - len(hist), 0), hist])
             d = arr[-1] - arr[-2]
             ang = math.atan2(d[1], d[0])
-            prob, pix = self._step(feats, arr[-1], ang, hist)
+            prob, pix = self._step(fnp, arr[-1], ang, hist)
             xi = np.clip(np.rint(pix[..., 0]).astype(int), 0, mask.shape[1] - 1)
             yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
             crop_mask = mask[yi, xi]
@@ -316,12 +389,20 @@ class LearnedTracer:
             prob = prob * (1.0 - p.colour_weight + p.colour_weight * match[yi, xi])
             k = int(np.argmax(prob))
             if pk < p.stop_prob:
-                term = (
-                    Termination.EDGE
-                    if near_edge(arr[-1], mask.shape, 2 * width + p.edge_margin)
-                    else Termination.ENDPOINT
-                )
-                break
+                # The network sees no continuation. Where the mask plainly goes on (a tight bend,
+                # a strand the network has not learned), take one analytic step instead of stopping.
+                q = self._fallback_step(mask, arr, width, match) if fallbacks < p.max_fallbacks else None
+                if q is None:
+                    term = (
+                        Termination.EDGE
+                        if near_edge(arr[-1], mask.shape, 2 * width + p.edge_margin)
+                        else Termination.ENDPOINT
+                    )
+                    break
+                fallbacks += 1
+                path.append(q)
+                conf.append(pk)
+                continue
             ca, sa = math.cos(ang), math.sin(ang)
 
             def to_image(k: int, prob=prob, ang=ang, ca=ca, sa=sa, arr=arr) -> np.ndarray:

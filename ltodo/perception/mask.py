@@ -89,3 +89,42 @@ def colour_match(
     ref = np.median(chroma[ya:yb, xa:xb][sel], axis=0)
     d2 = ((chroma - ref) ** 2).sum(-1)
     return np.exp(-d2 / (scale * scale)).astype(np.float32)
+
+
+class ColourMatch:
+    """:func:`colour_match` evaluated only at the pixels asked for (``match[rows, cols]``).
+
+    A tracer looks at a few thousand pixels per trace; computing the chromaticity and the match of
+    the whole 1032 x 772 image (twice, for the initialiser and the tracer) cost more than that.
+    ``ref`` None (no cable at the reference point) matches everything, like :func:`colour_match`."""
+
+    def __init__(self, rgb: np.ndarray, ref: np.ndarray | None, scale: float = 0.04) -> None:
+        self.rgb = check_rgb(rgb)
+        self.ref = None if ref is None else np.asarray(ref, dtype=np.float32)
+        self.scale = scale
+        self.shape = self.rgb.shape[:2]
+
+    def __getitem__(self, index) -> np.ndarray:
+        px = self.rgb[index]
+        if self.ref is None:
+            return np.ones(px.shape[:-1], np.float32)
+        f = px.astype(np.float32) + 1.0
+        d2 = ((f / f.sum(-1, keepdims=True) - self.ref) ** 2).sum(-1)
+        return np.exp(-d2 / (self.scale * self.scale)).astype(np.float32)
+
+
+def colour_match_at(
+    rgb: np.ndarray, mask: np.ndarray, at: np.ndarray, radius: float, scale: float = 0.04
+) -> ColourMatch:
+    """A lazy :func:`colour_match` of the cable at ``at`` (same reference colour, same values)."""
+    rgb = check_rgb(rgb)
+    h, w = mask.shape
+    r = int(np.ceil(radius))
+    x, y = int(round(at[0])), int(round(at[1]))
+    ya, yb, xa, xb = max(0, y - r), min(h, y + r + 1), max(0, x - r), min(w, x + r + 1)
+    sel = np.asarray(mask[ya:yb, xa:xb]) > 0.5
+    if not sel.any():
+        return ColourMatch(rgb, None, scale)
+    f = rgb[ya:yb, xa:xb].astype(np.float32) + 1.0
+    ref = np.median((f / f.sum(-1, keepdims=True))[sel], axis=0)
+    return ColourMatch(rgb, ref, scale)

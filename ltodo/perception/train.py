@@ -90,10 +90,24 @@ class _Pool:
                 dd = np.sqrt(((coarse[:, None] - coarse[None]) ** 2).sum(-1))
                 sep = np.abs(np.arange(len(coarse))[:, None] - np.arange(len(coarse))[None]) > 12
                 near |= ((dd < 20) & sep).any(1)
+                near |= _bends(coarse) > 0.5  # tight bends: the heading there says little
                 hard = np.nonzero(near)[0] * 4
                 self.cables.append((i, dense, s, hard))
         if not self.cables:
             raise ValueError("no cable of 60 px or more in the training images")
+
+
+def _bends(coarse: np.ndarray, reach: int = 4) -> np.ndarray:
+    """Turning angle (rad) at each point of a 4-px-spaced polyline over +-``reach`` points (16 px)."""
+    n = len(coarse)
+    idx = np.arange(n)
+    a = coarse[np.clip(idx - reach, 0, n - 1)]
+    b = coarse[np.clip(idx + reach, 0, n - 1)]
+    u, v = coarse - a, b - coarse
+    nu, nv = np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)
+    cos = (u * v).sum(1) / np.maximum(nu * nv, 1e-9)
+    ang = np.arccos(np.clip(cos, -1.0, 1.0))
+    return np.where((nu > 1e-6) & (nv > 1e-6), ang, 0.0)
 
 
 def _point_at(dense: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:

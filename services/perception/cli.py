@@ -114,6 +114,10 @@ def _train_images(synth: int, sim: int, seed: int, cache: Path, width: int, heig
 
 def train_main(argv: list[str] | None = None) -> int:
     """``ltodo train tracer --out DIR --seed S [--steps N --batch B --synth N --sim N]``."""
+    from dataclasses import replace
+
+    from ltodo.perception.learned import TracerConfig
+
     parser = argparse.ArgumentParser(prog="ltodo train", description="train the learned tracer")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("tracer", help="train models/tracer/tracer.pt")
@@ -126,6 +130,7 @@ def train_main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim", type=int, default=6, help="simulator frames per training tier (seeds seed..)")
     p.add_argument("--cache", default="/tmp/ltodo-tracer-data", help="where simulator frames are kept")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--base", type=int, default=TracerConfig().base, help="channels of the first U-Net level")
     args = parser.parse_args(argv)
     from ltodo.perception.synth import SynthParams, render
     from ltodo.perception.train import TrainImage, TrainSettings, train, write_model_card
@@ -137,7 +142,14 @@ def train_main(argv: list[str] | None = None) -> int:
         s = render(10_000_000 + k, SynthParams(), with_crossings=False)
         val.append(TrainImage(s.rgb, [c.pixels for c in s.cables], "synth-val"))
     data_s = time.monotonic() - t0
-    st = TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, threads=args.threads)
+    st = TrainSettings(
+        steps=args.steps,
+        batch=args.batch,
+        lr=args.lr,
+        seed=args.seed,
+        threads=args.threads,
+        config=replace(TracerConfig(), base=args.base),
+    )
     metrics = train(images, args.out, st, val_images=val)
     metrics["data_seconds"] = round(data_s, 1)
     metrics["command"] = "ltodo train " + " ".join(argv or sys.argv[1:])

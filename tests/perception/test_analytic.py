@@ -7,7 +7,7 @@ import pytest
 
 from ltodo.perception.analytic import AnalyticTracer, cable_width
 from ltodo.perception.endpoints import detect_endpoints
-from ltodo.perception.mask import cable_mask
+from ltodo.perception.mask import cable_mask, chromaticity, colour_match, colour_match_at
 from ltodo.perception.trace import Termination, is_retrace, resample
 
 
@@ -21,6 +21,19 @@ def test_mask_covers_the_cable(scene):
     pts = np.rint(scene.cables[0].pixels).astype(int)
     assert m[pts[:, 1], pts[:, 0]].mean() > 0.9
     assert m.mean() < 0.3
+
+
+def test_lazy_colour_match_equals_the_full_image_one(scene):
+    m = cable_mask(scene.rgb)
+    at = scene.cables[0].pixels[10]
+    full = colour_match(chromaticity(scene.rgb), m, at, 8.0)
+    lazy = colour_match_at(scene.rgb, m, at, 8.0)
+    ys, xs = np.nonzero(np.ones(scene.rgb.shape[:2], bool))
+    assert np.allclose(lazy[ys, xs], full[ys, xs], atol=1e-5)
+    assert lazy[3, 4].shape == () and full[3, 4].shape == ()
+    assert full.min() < 0.5 < full.max()  # the scene has table and cable: the test can fail
+    off = colour_match_at(scene.rgb, np.zeros_like(m), at, 8.0)  # no cable at the reference point
+    assert np.all(off[ys[:100], xs[:100]] == 1.0)
 
 
 def test_traces_a_single_cable_end_to_end(scene):

@@ -93,3 +93,29 @@ def test_shipped_weights_trace_a_cable(scene):
     c = scene.cables[0]
     r = tracer.trace(scene.rgb, c.pixels[0])
     assert np.linalg.norm(r.path[-1] - c.pixels[-1]) < 30, (r.termination, r.path[-1], c.pixels[-1])
+
+
+def test_numpy_crop_equals_torch_input(scene):
+    """The tracer's per-step numpy crop is the training input (make_input), pixel for pixel,
+    also where the crop leaves the image."""
+    cfg = TracerConfig()
+    tracer = LearnedTracer(TinyUNet(3, cfg.base), cfg)
+    feats = image_features(scene.rgb)
+    pts = scene.cables[0].pixels
+    for at, ang in ((pts[20], 0.3), (np.array([3.0, 5.0]), -2.0), (pts[40] + 0.37, 1.9)):
+        hist = np.stack([at - [48.0, 3.0], at - [31.0, 1.0], at - [15.5, 0.5], at])
+        ref = make_input(
+            cfg,
+            feats,
+            torch.tensor(at[None], dtype=torch.float32),
+            torch.tensor([ang], dtype=torch.float32),
+            torch.tensor(hist[None], dtype=torch.float32),
+        )[0].numpy()
+        got, pix = tracer.crop_input(feats.numpy(), at, ang, hist)
+        assert got.shape == ref.shape == (3, cfg.crop_px, cfg.crop_px)
+        assert np.abs(got[:2] - ref[:2]).max() < 1e-4
+        assert (got[2] != ref[2]).mean() < 0.01  # line rasterisation: at most a rounding pixel
+        _, tp = crop_grid(
+            cfg, torch.tensor(at[None], dtype=torch.float32), torch.tensor([ang], dtype=torch.float32), (1, 1)
+        )
+        assert np.abs(pix - tp[0].numpy()).max() < 1e-3
