@@ -71,6 +71,7 @@ class LearnedParams:
     stop_prob: float = 0.2
     edge_margin: float = 8.0
     endpoint_radius: float = 15.0
+    endpoint_peak: float = 0.5  # at a given endpoint, go on only when the heatmap peak is above this
     max_steps: int = 400
     init_steps: int = 4
     snap_radius: float = 15.0
@@ -388,6 +389,15 @@ class LearnedTracer:
             pk = float(prob.max())
             prob = prob * (1.0 - p.colour_weight + p.colour_weight * match[yi, xi])
             k = int(np.argmax(prob))
+            if ends is not None and len(path) > first:
+                # At a given endpoint, stop unless the network clearly sees this cable go on, on
+                # cable of its own colour: a trace passes other cables' ends (plugs side by side, a
+                # tip touching it), but must not run on into the plug or adapter it ends in.
+                j = near_any(arr[-1], ends, p.endpoint_radius)
+                goes_on = pk >= p.endpoint_peak and float(match[yi.flat[k], xi.flat[k]]) > 0.5
+                if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius and not goes_on:
+                    term = Termination.ENDPOINT
+                    break
             if pk < p.stop_prob:
                 # The network sees no continuation. Where the mask plainly goes on (a tight bend,
                 # a strand the network has not learned), take one analytic step instead of stopping.
@@ -426,11 +436,6 @@ class LearnedTracer:
             if near_edge(q, mask.shape, p.edge_margin):
                 term = Termination.EDGE
                 break
-            if ends is not None:
-                j = near_any(q, ends, p.endpoint_radius)
-                if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius:
-                    term = Termination.ENDPOINT
-                    break
             radius = max(0.6 * width, 4.0)
             if is_retrace(np.asarray(path), radius=radius, window=3 * cfg.step_px, skip=3 * cfg.step_px):
                 # Backtrack: take the second-best peak at the step that started the retrace (or
