@@ -44,6 +44,7 @@ from ltodo.perception.mask import ColourMatch, cable_mask, check_rgb, colour_dis
 from ltodo.perception.trace import (
     Termination,
     TraceResult,
+    arc_length,
     is_retrace,
     near_any,
     near_edge,
@@ -78,6 +79,9 @@ class LearnedParams:
     colour_weight: float = 0.7  # heatmap kept on cable of another colour than the start: 1 - this
     max_backtracks: int = 3  # retries with the second-best peak after a detected retrace
     max_fallbacks: int = 8  # analytic steps taken where the network's peak is below stop_prob
+    max_repairs: int = 2  # skipped loops put back per trace (0: off)
+    repair_tries: int = 4  # second-best peaks on uncovered cable followed per repair
+    repair_steps: int = 60  # steps a detour may take before it must rejoin the trace
     threads: int = 1  # torch threads while tracing: one small crop per step gains nothing from more
 
 
@@ -361,17 +365,72 @@ class LearnedTracer:
         if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
         path = list(resample(init.path, cfg.step_px))
-        conf = [1.0] * len(path)
         ends = None if endpoints is None else np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
+        ctx = _Ctx(fnp, mask, match, width, s0, ends, len(path))
+        conf = [1.0] * len(path)
+        term, alts, _ = self._extend(ctx, path, conf, limit)
+        for _ in range(p.max_repairs):
+            repaired = self._repair(ctx, path, conf, alts, limit)
+            if repaired is None:
+                break
+            path, conf, alts = repaired
+        return TraceResult(np.asarray(path), np.asarray(conf), term, self.name)
+
+    def _repair(self, ctx: _Ctx, path: list, conf: list, alts: dict, limit: int):
+        """Put back a loop the trace skipped, or None when there is none to put back.
+
+        The "skips a loop" failure: where the cable touches itself side by side, the trace steps
+        onto the later strand and leaves out the cable in between. The second-best heatmap peak at
+        that step lies on cable this trace never covered; tracing on from it, a skipped loop comes
+        back onto the trace further along, running the same way, after a longer way round. That
+        detour is spliced in; a branch that never rejoins (another cable) changes nothing."""
+        p = self.p
+        arr = np.asarray(path)
+        dense = resample(arr, 2.0)
+        idx = np.interp(arc_length(dense), arc_length(arr), np.arange(len(arr)))
+        cands = []
+        for j, (a, pa) in alts.items():
+            if j < ctx.first or j >= len(path) - 1:
+                continue
+            ai = np.clip(np.rint(a).astype(int), 0, [ctx.mask.shape[1] - 1, ctx.mask.shape[0] - 1])
+            if float(ctx.match[ai[1], ai[0]]) < 0.5:
+                continue
+            if np.sqrt(((dense - a) ** 2).sum(1)).min() < 0.45 * ctx.width:
+                continue  # on cable the trace covers (the same strand, or the other of a crossing)
+            cands.append((pa, j, a))
+        for pa, j, a in sorted(cands, key=lambda t: -t[0])[: p.repair_tries]:
+            sub, sconf = list(path[:j]) + [a], list(conf[:j]) + [pa * 0.5]
+            budget = min(p.repair_steps, limit - len(sub))
+            if budget <= 0:
+                continue
+            _, salts, k = self._extend(ctx, sub, sconf, len(sub) + budget, rejoin=(dense, idx, j))
+            if k is None:
+                continue
+            skipped = float(arc_length(arr[j - 1 : k + 1])[-1]) if k >= j else 0.0
+            detour = float(arc_length(np.asarray(sub[j - 1 :]))[-1])
+            if detour < skipped + 3 * ctx.width:
+                continue
+            shift = len(sub) - (k + 1)
+            new_alts = {i: v for i, v in salts.items() if i < len(sub)}
+            new_alts.update({i + shift: v for i, v in alts.items() if i > k})
+            return sub + list(path[k + 1 :]), sconf + list(conf[k + 1 :]), new_alts
+        return None
+
+    def _extend(self, ctx: _Ctx, path: list, conf: list, limit: int, rejoin=None):
+        """Step on from ``path`` (in place) until a stop; returns (termination, second-best peaks
+        by path index, rejoin index). With ``rejoin`` = (dense earlier trace, its path indices,
+        j), stepping also stops when the new point runs onto that trace (from index ``j - 3`` on) the same
+        way round, after a way round of at least five widths; the index there is returned (else
+        None)."""
+        p, cfg = self.p, self.cfg
+        mask, match, width, s0, ends, first = ctx.mask, ctx.match, ctx.width, ctx.s0, ctx.ends, ctx.first
         term = Termination.STEP_LIMIT
         s = cfg.crop_px
         c = (s - 1) / 2.0
-        crop_mask = None
         grid_y, grid_x = np.mgrid[0:s, 0:s]
         alts: dict[int, tuple[np.ndarray, float]] = {}  # path index -> second-best point there
         backtracks = 0
         fallbacks = 0
-        first = len(path)
         for _ in range(max(0, limit - len(path))):
             arr = np.asarray(path)
             hist = resample(arr, cfg.step_px)[-cfg.history :]
@@ -379,11 +438,10 @@ class LearnedTracer:
                 hist = np.concatenate([np.repeat(hist[:1], cfg.history - len(hist), 0), hist])
             d = arr[-1] - arr[-2]
             ang = math.atan2(d[1], d[0])
-            prob, pix = self._step(fnp, arr[-1], ang, hist)
+            prob, pix = self._step(ctx.fnp, arr[-1], ang, hist)
             xi = np.clip(np.rint(pix[..., 0]).astype(int), 0, mask.shape[1] - 1)
             yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
-            crop_mask = mask[yi, xi]
-            prob = prob * crop_mask
+            prob = prob * mask[yi, xi]
             # Prefer the start's colour where cables of other colours cross or touch this one;
             # the stop test uses the plain peak (an under-crossing is another colour on top).
             pk = float(prob.max())
@@ -415,7 +473,7 @@ class LearnedTracer:
                 continue
             ca, sa = math.cos(ang), math.sin(ang)
 
-            def to_image(k: int, prob=prob, ang=ang, ca=ca, sa=sa, arr=arr) -> np.ndarray:
+            def to_image(k: int, prob=prob, ca=ca, sa=sa, arr=arr) -> np.ndarray:
                 r, col = divmod(k, s)
                 ra, rb, ca_, cb = max(0, r - 2), min(s, r + 3), max(0, col - 2), min(s, col + 3)
                 win = prob[ra:rb, ca_:cb]
@@ -433,6 +491,17 @@ class LearnedTracer:
                 alts[len(path)] = (to_image(k2), float(other.flat[k2]))
             path.append(q)
             conf.append(pk)
+            if rejoin is not None and arc_length(arr[rejoin[2] - 1 :])[-1] > 5 * width:
+                # A loop may close where it left (a crossing at a shallow angle) or further on.
+                dense, idx, j0 = rejoin
+                dd = np.sqrt(((dense - q) ** 2).sum(1))
+                i = int(np.argmin(np.where(idx >= j0 - 3, dd, np.inf)))
+                if dd[i] < 0.6 * width and idx[i] >= j0 - 3:
+                    tang = dense[min(i + 1, len(dense) - 1)] - dense[max(i - 1, 0)]
+                    head = q - arr[-1]
+                    cos = float(tang @ head) / (np.linalg.norm(tang) * np.linalg.norm(head) + 1e-9)
+                    if cos > 0.7:
+                        return Termination.STEP_LIMIT, alts, int(np.ceil(idx[i]))
             if near_edge(q, mask.shape, p.edge_margin):
                 term = Termination.EDGE
                 break
@@ -453,7 +522,20 @@ class LearnedTracer:
                     del alts[key]
                 path.append(alt)
                 conf.append(pa * 0.5)
-        return TraceResult(np.asarray(path), np.asarray(conf), term, self.name)
+        return term, alts, None
+
+
+@dataclass
+class _Ctx:
+    """What stays fixed during one trace."""
+
+    fnp: np.ndarray  # (2, H, W) image features
+    mask: np.ndarray
+    match: ColourMatch  # colour match of the start's cable
+    width: float
+    s0: np.ndarray  # snapped start
+    ends: np.ndarray | None  # given endpoints
+    first: int  # path index of the first learned step
 
 
 def reference_net() -> nn.Module:

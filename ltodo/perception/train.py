@@ -62,7 +62,7 @@ class TrainSettings:
     pos_weight: float = 20.0  # extra BCE weight on label pixels
     p_hard: float = 0.4  # share of samples near other cable
     checkpoint_every: int = 250
-    threads: int = 2
+    threads: int = 1  # a second thread slows these small ops down badly when the machine is busy
     config: TracerConfig = field(default_factory=TracerConfig)
 
 

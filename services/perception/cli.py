@@ -2,6 +2,7 @@
 
 ltodo data make --kind synth|sim --n N --seed S --out DIR     training samples (``data_main``)
 ltodo train tracer --out models/tracer --seed 0 ...           train the learned tracer (``train_main``)
+ltodo train endpoints --out models/endpoints --seed 0 ...     train the learned endpoint detector
 ltodo trace IMAGE.png [--start X,Y] [--tracer analytic|learned] [--json] [--overlay OUT.png]  (``main``)
 
 Synthetic samples use the simulator's layout (``DIR/index.json``, ``DIR/NNNNNN/rgb.png`` and
@@ -129,9 +130,14 @@ def train_main(argv: list[str] | None = None) -> int:
     p.add_argument("--synth", type=int, default=40, help="procedural images (seeds 100000*seed + k)")
     p.add_argument("--sim", type=int, default=6, help="simulator frames per training tier (seeds seed..)")
     p.add_argument("--cache", default="/tmp/ltodo-tracer-data", help="where simulator frames are kept")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--threads", type=int, default=1, help="torch threads (more than one is slower for these small crops)"
+    )
     p.add_argument("--base", type=int, default=TracerConfig().base, help="channels of the first U-Net level")
+    _endpoint_parser(sub)
     args = parser.parse_args(argv)
+    if args.command == "endpoints":
+        return _train_endpoints(args, argv)
     from ltodo.perception.synth import SynthParams, render
     from ltodo.perception.train import TrainImage, TrainSettings, train, write_model_card
 
@@ -158,6 +164,53 @@ def train_main(argv: list[str] | None = None) -> int:
     }
     (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=1))
     write_model_card(Path(args.out), metrics)
+    print(json.dumps(metrics["validation"]))
+    return 0
+
+
+def _endpoint_parser(sub) -> None:
+    p = sub.add_parser("endpoints", help="train models/endpoints/endpoints.pt")
+    p.add_argument("--out", default="models/endpoints")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--synth", type=int, default=120, help="procedural images (seeds 100000*seed + k)")
+    p.add_argument("--sim", type=int, default=24, help="simulator frames per training tier (seeds seed..)")
+    p.add_argument("--cache", default="/tmp/ltodo-tracer-data", help="where simulator frames are kept")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (a second one is slower when busy)")
+    p.add_argument("--base", type=int, default=12, help="channels at 1/4 scale")
+
+
+def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """``ltodo train endpoints``: the learned endpoint detector (``ltodo.perception.endpoint_model``)."""
+    from ltodo.perception import endpoint_model as em
+
+    t0 = time.monotonic()
+    images = [em.synth_image(args.seed * 100_000 + k) for k in range(args.synth)]
+    if args.sim > 0:
+        from services.simulator.cli import dataset
+
+        for tier in SIM_TRAIN_TIERS:
+            d = Path(args.cache) / f"{tier}-s{args.seed}-n{args.sim}-1032x772"
+            if not (d / "index.json").exists():
+                dataset(tier, args.sim, args.seed, d)
+            images += [em.from_truth(rgb, truth, tier) for rgb, truth in read_dataset(d)]
+    val = [em.synth_image(10_000_000 + k) for k in range(12)]
+    data_s = time.monotonic() - t0
+    st = em.EndpointTrainSettings(
+        steps=args.steps,
+        batch=args.batch,
+        lr=args.lr,
+        seed=args.seed,
+        threads=args.threads,
+        config=em.EndpointConfig(base=args.base),
+    )
+    metrics = em.train(images, args.out, st, val_images=val)
+    metrics["data_seconds"] = round(data_s, 1)
+    metrics["command"] = "ltodo train " + " ".join(argv or sys.argv[1:])
+    (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    em.write_model_card(Path(args.out), metrics)
     print(json.dumps(metrics["validation"]))
     return 0
 
