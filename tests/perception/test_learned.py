@@ -119,3 +119,36 @@ def test_numpy_crop_equals_torch_input(scene):
             cfg, torch.tensor(at[None], dtype=torch.float32), torch.tensor([ang], dtype=torch.float32), (1, 1)
         )
         assert np.abs(pix - tp[0].numpy()).max() < 1e-3
+
+
+class _Blind(torch.nn.Module):
+    """A network that never sees a way on: every heatmap logit is -20."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.full((x.shape[0], x.shape[2], x.shape[3]), -20.0)
+
+
+def test_analytic_fallback_carries_a_blind_network_to_the_end(scene):
+    from ltodo.perception.learned import LearnedParams
+
+    c = scene.cables[0]
+    cfg = TracerConfig()
+    stops = LearnedTracer(_Blind(), cfg, LearnedParams(max_fallbacks=0)).trace(scene.rgb, c.pixels[0])
+    assert stops.termination == Termination.ENDPOINT and stops.length < 120  # stopped after the init
+    goes = LearnedTracer(_Blind(), cfg, LearnedParams(max_fallbacks=1000)).trace(scene.rgb, c.pixels[0])
+    assert np.linalg.norm(goes.path[-1] - c.pixels[-1]) < 30, goes.termination
+    assert np.all(goes.confidence[len(stops.path) :] < 0.2)  # those steps say they were not the network's
+
+
+@pytest.mark.skipif(not WEIGHTS.exists(), reason="no shipped weights")
+def test_passes_another_cables_end_beside_the_trace(scene):
+    """An endpoint a few px beside the cable (another cable's tip, a plug next to it) does not stop
+    the trace while the network sees its own cable going on; the cable's own end does."""
+    c = scene.cables[0]
+    mid = c.pixels[len(c.pixels) // 2]
+    tangent = c.pixels[len(c.pixels) // 2 + 3] - c.pixels[len(c.pixels) // 2 - 3]
+    normal = np.array([-tangent[1], tangent[0]]) / np.linalg.norm(tangent)
+    beside = mid + 9.0 * normal
+    ends = np.stack([c.pixels[0], beside, c.pixels[-1]])
+    r = LearnedTracer.load(WEIGHTS).trace(scene.rgb, c.pixels[0], endpoints=ends)
+    assert np.linalg.norm(r.path[-1] - c.pixels[-1]) < 30, (r.termination, r.path[-1])
