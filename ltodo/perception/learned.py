@@ -365,6 +365,7 @@ class LearnedTracer:
         if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
         path = list(resample(init.path, cfg.step_px))
+        match = match.along(init.path, mask)
         ends = None if endpoints is None else np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
         ctx = _Ctx(fnp, mask, match, width, s0, ends, len(path))
         conf = [1.0] * len(path)

@@ -96,21 +96,53 @@ class ColourMatch:
 
     A tracer looks at a few thousand pixels per trace; computing the chromaticity and the match of
     the whole 1032 x 772 image (twice, for the initialiser and the tracer) cost more than that.
-    ``ref`` None (no cable at the reference point) matches everything, like :func:`colour_match`."""
+    ``refs`` (K, 3) are the cable's colours (a banded cable has more than one); a pixel's match is
+    the best over them. None (no cable at the reference point) matches everything, like
+    :func:`colour_match`."""
 
-    def __init__(self, rgb: np.ndarray, ref: np.ndarray | None, scale: float = 0.04) -> None:
+    def __init__(self, rgb: np.ndarray, refs: np.ndarray | None, scale: float = 0.04) -> None:
         self.rgb = check_rgb(rgb)
-        self.ref = None if ref is None else np.asarray(ref, dtype=np.float32)
+        self.refs = None if refs is None else np.asarray(refs, dtype=np.float32).reshape(-1, 3)
         self.scale = scale
         self.shape = self.rgb.shape[:2]
 
     def __getitem__(self, index) -> np.ndarray:
         px = self.rgb[index]
-        if self.ref is None:
+        if self.refs is None:
             return np.ones(px.shape[:-1], np.float32)
-        f = px.astype(np.float32) + 1.0
-        d2 = ((f / f.sum(-1, keepdims=True) - self.ref) ** 2).sum(-1)
+        return self._match(_chroma(px))
+
+    def _match(self, chroma: np.ndarray) -> np.ndarray:
+        d2 = ((chroma[..., None, :] - self.refs) ** 2).sum(-1).min(-1)
         return np.exp(-d2 / (self.scale * self.scale)).astype(np.float32)
+
+    def along(self, path: np.ndarray, mask: np.ndarray, max_colours: int = 3) -> ColourMatch:
+        """This match with the other colours of the cable under ``path`` (its first stretch, traced
+        already) added, up to ``max_colours`` in all: bands of a second colour are then its own."""
+        if self.refs is None or len(path) < 2:
+            return self
+        pts = np.asarray(path, dtype=np.float64)
+        t = np.linspace(0.0, 1.0, 8)
+        dense = (pts[:-1, None] + t[None, :, None] * (pts[1:] - pts[:-1])[:, None]).reshape(-1, 2)
+        h, w = self.shape
+        xi = np.clip(np.rint(dense[:, 0]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(dense[:, 1]).astype(int), 0, h - 1)
+        on = np.asarray(mask)[yi, xi] > 0.5
+        chroma = _chroma(self.rgb[yi[on], xi[on]])
+        refs = list(self.refs)
+        while len(refs) < max_colours and len(chroma):
+            m = ColourMatch(self.rgb, np.array(refs), self.scale)._match(chroma)
+            rest = chroma[m < 0.3]
+            if len(rest) < max(4, 0.15 * len(chroma)):  # a few odd pixels are shading, not a band
+                break
+            refs.append(np.median(rest, axis=0))
+            chroma = rest
+        return ColourMatch(self.rgb, np.array(refs), self.scale)
+
+
+def _chroma(px: np.ndarray) -> np.ndarray:
+    f = px.astype(np.float32) + 1.0
+    return f / f.sum(-1, keepdims=True)
 
 
 def colour_match_at(
@@ -125,6 +157,5 @@ def colour_match_at(
     sel = np.asarray(mask[ya:yb, xa:xb]) > 0.5
     if not sel.any():
         return ColourMatch(rgb, None, scale)
-    f = rgb[ya:yb, xa:xb].astype(np.float32) + 1.0
-    ref = np.median((f / f.sum(-1, keepdims=True))[sel], axis=0)
+    ref = np.median(_chroma(rgb[ya:yb, xa:xb])[sel], axis=0)
     return ColourMatch(rgb, ref, scale)

@@ -1,5 +1,10 @@
 """Trace every cable of an image: mask, endpoints (unless starts are given), one trace per start.
 
+Endpoints come from the learned detector (:mod:`ltodo.perception.endpoint_model`) when its weights
+exist, else from the analytic one (:mod:`ltodo.perception.endpoints`); ``endpoints=`` chooses.
+The learned detector's free ends are the starts; its plugged ends are passed to the tracer with
+them, as places where a trace may stop.
+
 Example::
 
     from ltodo.perception.pipeline import trace_image
@@ -21,6 +26,8 @@ from ltodo.perception.trace import TraceResult
 
 TRACERS = ("analytic", "learned")
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
+ENDPOINT_DETECTORS = ("auto", "learned", "analytic")
+DEFAULT_ENDPOINT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "endpoints" / "endpoints.pt"
 
 
 class StartOffCable(ValueError):
@@ -52,6 +59,38 @@ def get_tracer(kind: str, weights: str | Path | None = None):
     raise ValueError(f"unknown tracer {kind!r}; expected one of {', '.join(TRACERS)}")
 
 
+def get_endpoint_detector(kind: str = "auto", weights: str | Path | None = None):
+    """The learned :class:`~ltodo.perception.endpoint_model.EndpointDetector` (loaded once), or None
+    for the analytic detector. ``auto``: learned when its weights exist, else analytic."""
+    if kind not in ENDPOINT_DETECTORS:
+        raise ValueError(
+            f"unknown endpoint detector {kind!r}; expected one of {', '.join(ENDPOINT_DETECTORS)}"
+        )
+    path = Path(weights or DEFAULT_ENDPOINT_WEIGHTS)
+    if kind == "analytic" or (kind == "auto" and not path.exists()):
+        return None
+    key = f"endpoints:{path}"
+    if key not in _cache:
+        from ltodo.perception.endpoint_model import EndpointDetector
+
+        _cache[key] = EndpointDetector.load(path)
+    return _cache[key]
+
+
+def find_endpoints(
+    rgb: np.ndarray, mask: np.ndarray, kind: str = "auto", weights: str | Path | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(trace starts (K, 2), every end a trace may stop at (M, 2)), most certain first."""
+    det = get_endpoint_detector(kind, weights)
+    if det is None:
+        ends = detect_endpoints(mask)
+        return ends, ends
+    probs = det.heatmaps(rgb)
+    free, _ = det.detect_from(probs, 0)
+    plugged, _ = det.detect_from(probs, 1)
+    return free, np.concatenate([free, plugged]).reshape(-1, 2)
+
+
 def trace_image(
     rgb: np.ndarray,
     starts=None,
@@ -59,15 +98,18 @@ def trace_image(
     max_steps: int | None = None,
     weights: str | Path | None = None,
     snap_radius: float = 15.0,
+    endpoints: str = "auto",
+    endpoint_weights: str | Path | None = None,
 ) -> ImageTraces:
     """Trace from each of ``starts`` ((K, 2) pixels) or, when None/empty, from detected endpoints.
 
+    ``endpoints``: the detector (``auto``, ``learned``, ``analytic``; see :func:`find_endpoints`).
     With detected endpoints, an endpoint already reached by an earlier trace is not traced again.
     Raises ValueError for a bad image and :class:`StartOffCable` for a start off every cable."""
     rgb = check_rgb(rgb)
     t = get_tracer(tracer, weights)
     mask = cable_mask(rgb)
-    ends = detect_endpoints(mask)
+    free, ends = find_endpoints(rgb, mask, endpoints, endpoint_weights)
     given = starts is not None and len(starts) > 0
     if given:
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -75,7 +117,7 @@ def trace_image(
             if not np.all(np.isfinite(s)) or snap(mask, s, snap_radius) is None:
                 raise StartOffCable(f"start pixel ({s[0]:.1f}, {s[1]:.1f}) is not on a cable")
     else:
-        starts = ends
+        starts = free
     traces: list[TraceResult] = []
     done: list[np.ndarray] = []
     for s in starts:

@@ -36,6 +36,24 @@ def test_lazy_colour_match_equals_the_full_image_one(scene):
     assert np.all(off[ys[:100], xs[:100]] == 1.0)
 
 
+def test_colour_match_learns_the_bands_of_a_banded_cable():
+    """A cable in green and orange bands matches itself after ``along`` its first stretch; a blue
+    cable does not."""
+    rgb = np.full((60, 200, 3), 90, np.uint8)
+    x = np.arange(200)
+    band = (x // 20) % 2 == 0
+    rgb[25:35][:, band] = (60, 200, 80)
+    rgb[25:35][:, ~band] = (240, 140, 30)
+    rgb[45:55, :] = (60, 90, 230)
+    m = cable_mask(rgb)
+    start = colour_match_at(rgb, m, np.array([5.0, 30.0]), 5.0)
+    assert start[30, 5] > 0.9 and start[30, 30] < 0.3  # one band only at first
+    full = start.along(np.array([[5.0, 30.0], [95.0, 30.0]]), m)
+    assert full.refs.shape == (2, 3)
+    assert full[np.full(200, 30), x].min() > 0.8
+    assert full[50, 100] < 0.3
+
+
 def test_traces_a_single_cable_end_to_end(scene):
     c = scene.cables[0]
     r = AnalyticTracer().trace(scene.rgb, c.pixels[0])
