@@ -122,8 +122,9 @@ class ColourMatch:
         if self.refs is None or len(path) < 2:
             return self
         pts = np.asarray(path, dtype=np.float64)
-        t = np.linspace(0.0, 1.0, 8)
-        dense = (pts[:-1, None] + t[None, :, None] * (pts[1:] - pts[:-1])[:, None]).reshape(-1, 2)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        at = np.arange(0.0, s[-1] + 1e-9, 2.0)  # every 2 px along the path
+        dense = np.stack([np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])], 1)
         h, w = self.shape
         xi = np.clip(np.rint(dense[:, 0]).astype(int), 0, w - 1)
         yi = np.clip(np.rint(dense[:, 1]).astype(int), 0, h - 1)
