@@ -125,7 +125,7 @@ def image_features(rgb: np.ndarray, dist: np.ndarray | None = None) -> torch.Ten
 
     ``dist``: a precomputed :func:`~ltodo.perception.mask.colour_distance` of ``rgb``."""
     rgb = check_rgb(rgb)
-    grey = rgb.astype(np.float32).mean(-1) / 255.0
+    grey = (rgb[..., 0].astype(np.float32) + rgb[..., 1] + rgb[..., 2]) / (3 * 255.0)  # not .mean(-1): slow
     dist = colour_distance(rgb) if dist is None else dist
     return torch.from_numpy(np.stack([grey, np.clip(dist / 100.0, 0.0, 1.5)]).astype(np.float32))
 

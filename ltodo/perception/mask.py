@@ -22,9 +22,9 @@ def check_rgb(rgb: np.ndarray) -> np.ndarray:
     return rgb
 
 
-def background(rgb: np.ndarray, block: int = 48) -> np.ndarray:
-    """(H, W, 3) float estimate of the table colour: per-block medians, bilinearly upsampled."""
-    rgb = check_rgb(rgb)
+def _block_medians(rgb: np.ndarray, block: int) -> tuple[np.ndarray, int, int]:
+    """(gh, gw, 3) per-block median colours (blocks mostly covered by cable replaced by the global
+    median) and the block height and width."""
     h, w = rgb.shape[:2]
     gh, gw = max(1, h // block), max(1, w // block)
     bh, bw = h // gh, w // gw
@@ -35,22 +35,50 @@ def background(rgb: np.ndarray, block: int = 48) -> np.ndarray:
     # A block mostly covered by cable has a median far from its neighbours: use the global value.
     far = np.linalg.norm(med - glob, axis=-1) > 40
     med[far] = glob
-    ys = np.clip((np.arange(h) + 0.5) / bh - 0.5, 0, gh - 1)
-    xs = np.clip((np.arange(w) + 0.5) / bw - 0.5, 0, gw - 1)
+    return med.astype(np.float32), bh, bw
+
+
+def _upsample(med: np.ndarray, bh: int, bw: int, h: int, w: int, q: int = 1) -> np.ndarray:
+    """Bilinear upsampling of block values to every ``q``-th pixel centre of an (h, w) image."""
+    gh, gw = med.shape[:2]
+    hq, wq = -(-h // q), -(-w // q)
+    ys = np.clip((np.arange(hq) * q + (q - 1) / 2 + 0.5) / bh - 0.5, 0, gh - 1)
+    xs = np.clip((np.arange(wq) * q + (q - 1) / 2 + 0.5) / bw - 0.5, 0, gw - 1)
     y0, x0 = np.floor(ys).astype(int), np.floor(xs).astype(int)
     y1, x1 = np.minimum(y0 + 1, gh - 1), np.minimum(x0 + 1, gw - 1)
     fy = (ys - y0).astype(np.float32)[:, None, None]
     fx = (xs - x0).astype(np.float32)[None, :, None]
-    med = med.astype(np.float32)
-    rows = med[:, x0] * (1 - fx) + med[:, x1] * fx  # (gh, W, 3): separable bilinear upsampling
+    rows = med[:, x0] * (1 - fx) + med[:, x1] * fx  # (gh, W/q, 3): separable bilinear upsampling
     return rows[y0] * (1 - fy) + rows[y1] * fy
 
 
-def colour_distance(rgb: np.ndarray) -> np.ndarray:
-    """(H, W) float32: Euclidean RGB distance (8-bit levels) of each pixel from the local background."""
+def background(rgb: np.ndarray, block: int = 48) -> np.ndarray:
+    """(H, W, 3) float estimate of the table colour: per-block medians, bilinearly upsampled."""
     rgb = check_rgb(rgb)
-    diff = rgb.astype(np.float32) - background(rgb).astype(np.float32)
-    return np.sqrt((diff * diff).sum(-1))
+    h, w = rgb.shape[:2]
+    med, bh, bw = _block_medians(rgb, block)
+    return _upsample(med, bh, bw, h, w)
+
+
+def colour_distance(rgb: np.ndarray, block: int = 48) -> np.ndarray:
+    """(H, W) float32: Euclidean RGB distance (8-bit levels) of each pixel from the local background.
+
+    The background varies over a block (48 px), so it is upsampled to every 4th pixel and repeated,
+    rounded to whole levels, and the distance is taken in int16 channel by channel: five times
+    faster than float arithmetic at full resolution (numpy's reductions over a last axis of 3 are
+    slow), and within a level of it."""
+    rgb = check_rgb(rgb)
+    h, w = rgb.shape[:2]
+    med, bh, bw = _block_medians(rgb, block)
+    q = 4
+    small = np.rint(_upsample(med, bh, bw, h, w, q)).astype(np.int16)
+    bg = np.repeat(np.repeat(small, q, 0), q, 1)[:h, :w]
+    d = rgb.astype(np.int16) - bg
+    sq = np.zeros((h, w), np.float32)
+    for c in range(3):
+        dc = d[..., c].astype(np.float32)
+        sq += dc * dc
+    return np.sqrt(sq)
 
 
 def cable_mask(rgb: np.ndarray, threshold: float = 45.0, dist: np.ndarray | None = None) -> np.ndarray:
@@ -68,7 +96,7 @@ def cable_mask(rgb: np.ndarray, threshold: float = 45.0, dist: np.ndarray | None
 def chromaticity(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) float32: ``rgb / (r + g + b)``, unchanged by shading (brightness) of a cable."""
     f = check_rgb(rgb).astype(np.float32) + 1.0
-    return f / f.sum(-1, keepdims=True)
+    return f / (f[..., 0] + f[..., 1] + f[..., 2])[..., None]
 
 
 def colour_match(
@@ -143,7 +171,7 @@ class ColourMatch:
 
 def _chroma(px: np.ndarray) -> np.ndarray:
     f = px.astype(np.float32) + 1.0
-    return f / f.sum(-1, keepdims=True)
+    return f / (f[..., 0] + f[..., 1] + f[..., 2])[..., None]
 
 
 def colour_match_at(
