@@ -1,6 +1,6 @@
 """Tracing benchmark: analytic vs learned tracer on held-out simulator tiers.
 
-``ltodo bench tracing [--n 6] [--seed 1000] [--cache DIR] [--no-write]``. For every sample of each
+``ltodo bench tracing [--n 20] [--seed 1000] [--cache DIR] [--no-write]``. For every sample of each
 tier (scenario seeds ``seed .. seed + n - 1``; training used seeds below 1000 and never the
 ``unseen`` tier), every cable is traced from its free end (``endpoint_b``) with the true endpoints
 of the image given to the tracer, as the untangling loop does.
@@ -100,8 +100,23 @@ def score(path: np.ndarray, cable: dict, cables: list[dict]) -> dict:
     }
 
 
+FAILURES = ("wrong cable", "stopped early", "skipped", "off path")
+
+
+def failure_kind(row: dict) -> str | None:
+    """Why a scored trace failed, by the appendix's failure modes: it ran onto another cable and
+    ended at that cable's end; it stopped (or retraced, or left the image) before its own end; it
+    reached its end but skipped part of the cable (a loop); or it reached its end with a point off
+    the cable. None for a success."""
+    if row["success"]:
+        return None
+    if not row["end_ok"]:
+        return "wrong cable" if row["wrong_end"] else "stopped early"
+    return "skipped" if row["max_skip"] > COVER_TOL else "off path"
+
+
 def run(
-    n: int = 6,
+    n: int = 20,
     seed: int = 1000,
     cache: str | Path = "/tmp/ltodo-bench-tracing",
     tiers=TIERS,
@@ -160,6 +175,7 @@ def run(
                 "wrong_end": sum(x["wrong_end"] for x in r),
                 "mean_error_px": float(np.mean([x["mean_error"] for x in r])),
                 "mean_seconds": float(np.mean([x["seconds"] for x in r])),
+                "failures": {f: sum(failure_kind(x) == f for x in r) for f in FAILURES},
                 "terminations": {
                     t: sum(x["termination"] == t for x in r) for t in {x["termination"] for x in r}
                 },
@@ -228,6 +244,18 @@ def report(r: dict) -> str:
             f"{a['wrong_end']} | {lr['wrong_end']} | "
             f"{a['mean_error_px']:.1f} | {lr['mean_error_px']:.1f} |"
         )
+    lines += [
+        "",
+        "Failures by kind (analytic / learned): "
+        + "; ".join(f"**{f}**" for f in FAILURES)
+        + " (see `failure_kind`).",
+        "",
+        "| tier | " + " | ".join(FAILURES) + " |",
+        "|---|" + "---|" * len(FAILURES),
+    ]
+    for tier, v in r["tiers"].items():
+        a, lr = v["analytic"]["failures"], v["learned"]["failures"]
+        lines.append(f"| {tier} | " + " | ".join(f"{a[f]} / {lr[f]}" for f in FAILURES) + " |")
     t = r["timing"]
     lines += [
         "",
@@ -253,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="ltodo bench tracing", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--n", type=int, default=6, help="samples per tier")
+    parser.add_argument("--n", type=int, default=20, help="samples per tier")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--cache", default="/tmp/ltodo-bench-tracing")
     parser.add_argument("--tiers", default=",".join(TIERS))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.tracing import report, score
+from benchmarks.tracing import FAILURES, failure_kind, report, score
 
 
 def _cable(index=0):
@@ -30,7 +30,14 @@ def test_a_true_trace_succeeds_and_a_short_one_fails():
 
 
 def test_report_has_every_tier():
-    row = {"traces": 1, "success": 1, "success_rate": 1.0, "wrong_end": 0, "mean_error_px": 0.5}
+    row = {
+        "traces": 1,
+        "success": 1,
+        "success_rate": 1.0,
+        "wrong_end": 0,
+        "mean_error_px": 0.5,
+        "failures": dict.fromkeys(FAILURES, 0),
+    }
     r = {
         "n": 1,
         "seed": 1000,
@@ -50,3 +57,35 @@ def test_report_has_every_tier():
     }
     text = report(r)
     assert "| multi2 | 1 | 1/1 (100 %)" in text and "12.5x" in text
+
+
+def test_failures_are_told_apart():
+    c, other = _cable(0), _cable(1)
+    other["pixels"] = (np.asarray(other["pixels"]) + [0, 100]).tolist()
+    other["endpoint_a"], other["endpoint_b"] = other["pixels"][0], other["pixels"][-1]
+    path = np.asarray(c["pixels"])[::-1]
+
+    def kind(p):
+        row = score(p, c, [c, other])
+        row["wrong_end"] = row["reached"] is not None and row["reached"] != c["index"]
+        return failure_kind(row)
+
+    assert kind(path) is None
+    assert kind(path[:7]) == "stopped early"
+    onto = np.concatenate([path[:7], np.asarray(other["pixels"])[::-1][7:]])  # jumps to the other cable
+    assert kind(onto) == "wrong cable"
+    loop = dict(c)  # a cable with a loop-like detour; the trace cuts across it
+    t = np.linspace(0, 2 * np.pi, 40)
+    loop["pixels"] = np.concatenate(
+        [
+            np.stack([np.linspace(100, 250, 10), np.full(10, 200.0)], 1),
+            np.stack([250 + 40 * np.sin(t), 160 + 40 * np.cos(t)], 1),
+            np.stack([np.linspace(250, 400, 10), np.full(10, 200.0)], 1),
+        ]
+    ).tolist()
+    row = score(np.asarray(c["pixels"])[::-1], loop, [loop])
+    row["wrong_end"] = False
+    assert failure_kind(row) == "skipped"
+    bump = path.copy()
+    bump[6] += [0, 16]
+    assert kind(bump) == "off path"
