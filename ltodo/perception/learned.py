@@ -360,7 +360,10 @@ class LearnedTracer:
         width = float(np.clip(cable_width(mask, s0), 4.0, 30.0))
         match = colour_match_at(rgb, mask, s0, width)
         init = AnalyticTracer(AnalyticParams(max_steps=p.init_steps)).trace_mask(
-            mask, s0, endpoints, match=match
+            mask,
+            s0,
+            None,
+            match=match,  # given ends: judged by the learned loop, which sees more
         )
         if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
@@ -452,8 +455,13 @@ class LearnedTracer:
                 # At a given endpoint, stop unless the network clearly sees this cable go on, on
                 # cable of its own colour: a trace passes other cables' ends (plugs side by side, a
                 # tip touching it), but must not run on into the plug or adapter it ends in.
+                # An end beside the trace (off its line by more than about half a width) is not
+                # this cable's: that is another cable's tip or plug the trace passes.
                 j = near_any(arr[-1], ends, p.endpoint_radius)
                 goes_on = pk >= p.endpoint_peak and float(match[yi.flat[k], xi.flat[k]]) > 0.5
+                if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius and not goes_on:
+                    rel, u = ends[j] - arr[-1], d / (np.linalg.norm(d) + 1e-9)
+                    goes_on = abs(rel[0] * u[1] - rel[1] * u[0]) > max(0.6 * width, 5.0) and pk >= p.stop_prob
                 if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius and not goes_on:
                     term = Termination.ENDPOINT
                     break
