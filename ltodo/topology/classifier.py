@@ -1,4 +1,4 @@
-"""Over/under classifier: a small CNN on a heading-aligned crop around each crossing visit (not trained).
+"""Over/under classifier: a small CNN on a heading-aligned crop around each crossing visit.
 
 Design (handloom-notes section 3, made small for CPU):
 
@@ -8,18 +8,24 @@ Design (handloom-notes section 3, made small for CPU):
   give the same crop. Channels: (0) grey level of the image in ``[0, 1]``; (1) this visit's piece
   of trace (within ``trace_reach`` crop pixels of arc length either side, so a loop coming back
   through the crop is not drawn) 1 px wide, dilated to 3 px; (2) a
-  Gaussian (``sigma`` 1.5 px) marking the crossing point. The model is thus asked "is the strand
-  drawn in channel 1 the top one at the marked point?".
+  Gaussian (``sigma`` 1.5 px) marking the crossing point; with ``colour`` (the default) also
+  (3-5) the chroma ``R - grey``, ``G - grey``, ``B - grey``, because where two differently
+  coloured cables cross the top one's colour at the crossing is the strongest cue (grey alone can
+  make two colours alike). The model is thus asked "is the strand drawn in channel 1 the top one
+  at the marked point?".
 * **Model** (:class:`OverUnderNet`): three conv3x3-BN-ReLU-maxpool blocks (16, 32, 64 channels),
-  global average pooling, one linear logit. About 25 k parameters.
+  global average pooling, one linear logit. About 25 k parameters. Which strand is on top does not
+  change when the crop is mirrored across or along the strand, so :func:`symmetric_logits` averages
+  the logit over those four flips (training sees them as augmentation).
 * **Output**: ``p_over = sigmoid(logit / temperature)``, with the temperature fitted on held-out
   data (:func:`ltodo.topology.calibration.fit_temperature`) so the crossing correction gets
   calibrated probabilities.
 
 :class:`CnnClassifier` implements :class:`~ltodo.topology.cable_state.OverUnderClassifier`.
-Weights are saved with :meth:`CnnClassifier.save` (state dict, temperature and crop parameters in
-one ``torch.save`` file); none are trained yet, so the topology service runs without a classifier.
-Training data would come from the simulator's ground-truth crossings (z order at each crossing).
+Weights are saved with :meth:`CnnClassifier.save` (state dict, net shape, temperature and crop
+parameters in one ``torch.save`` file). :mod:`ltodo.topology.train_classifier` trains them on the
+simulator's and the procedural renderer's ground-truth crossings (``ltodo train classifier``);
+the shipped weights are ``models/classifier/classifier.pt`` (:data:`DEFAULT_WEIGHTS`).
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from torch import nn
 
 from ltodo.topology.trace_crossings import TraceVisit
 
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "classifier" / "classifier.pt"
+
 
 @dataclass(frozen=True)
 class CropParameters:
@@ -46,38 +54,55 @@ class CropParameters:
         trace_reach: arc length of trace drawn on either side of the visit, crop pixels (the
             crop's half-width: the strand reaches the crop's edge).
         sigma: width of the crossing marker, crop pixels.
+        colour: add the three chroma channels (6 channels instead of 3).
     """
 
     size: int = 32
     scale: float = 1.0
     trace_reach: float = 16.0
     sigma: float = 1.5
+    colour: bool = True
+
+    @property
+    def channels(self) -> int:
+        """Channels of a crop."""
+        return 6 if self.colour else 3
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
+def _channels(image: np.ndarray) -> tuple[np.ndarray, float]:
+    """The image as ``(H, W, C)`` (C = 1 grey or 3 colour, unconverted) and the factor to ``[0, 1]``.
+
+    Nothing is converted here: only the crops' pixels are read and scaled, which is what makes a
+    crop cost well under a millisecond on a full frame."""
     img = np.asarray(image)
-    if img.ndim == 3:
-        img = img[..., :3].mean(axis=2) if img.shape[2] >= 3 else img[..., 0]
-    if img.ndim != 2:
-        raise ValueError(f"image must have shape (H, W) or (H, W, C), got {np.asarray(image).shape}")
-    img = img.astype(np.float32)
-    return img / 255.0 if np.asarray(image).dtype == np.uint8 else img
+    if img.ndim == 2:
+        img = img[..., None]
+    elif img.ndim == 3:
+        img = img[..., :3] if img.shape[2] >= 3 else img[..., :1]
+    else:
+        raise ValueError(f"image must have shape (H, W) or (H, W, C), got {img.shape}")
+    return img, (1.0 / 255.0 if img.dtype == np.uint8 else 1.0)
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    h, w = img.shape
+    """``img`` (H, W, C) sampled at ``(x, y)``: ``x.shape + (C,)`` float32, zero outside; the
+    value range of the four neighbours is never left (no round-off overshoot)."""
+    h, w = img.shape[:2]
     x0 = np.floor(x).astype(int)
     y0 = np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    out = np.zeros(x.shape, dtype=np.float32)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+    out = np.zeros(x.shape + img.shape[2:], dtype=np.float64)
+    lo = np.full(out.shape, np.inf)
+    hi = np.full(out.shape, -np.inf)
     for dy, wy in ((0, 1 - fy), (1, fy)):
         for dx, wx in ((0, 1 - fx), (1, fx)):
             xi, yi = x0 + dx, y0 + dy
             ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-            vals = np.zeros(x.shape, dtype=np.float32)
+            vals = np.zeros(out.shape, dtype=np.float64)
             vals[ok] = img[yi[ok], xi[ok]]
-            out += (wx * wy * vals).astype(np.float32)
-    return out
+            out += wx * wy * vals
+            lo, hi = np.minimum(lo, vals), np.maximum(hi, vals)
+    return np.clip(out, lo, hi).astype(np.float32)
 
 
 def folded_angle(heading: Sequence[float]) -> float:
@@ -92,11 +117,11 @@ def visit_crops(
     visits: Sequence[TraceVisit],
     params: CropParameters | None = None,
 ) -> np.ndarray:
-    """The classifier's input for each visit: ``(len(visits), 3, size, size)`` float32.
+    """The classifier's input for each visit: ``(len(visits), channels, size, size)`` float32.
 
     Args:
         image: ``(H, W)`` or ``(H, W, C)`` image (uint8 scaled to ``[0, 1]``); ``None`` leaves the
-            image channel zero.
+            image channels zero, a grey image the chroma channels.
         trace: the visits' ``(N, 2)`` pixel trace.
         visits: crossing visits on that trace (``index``, ``xy``, ``heading``).
     """
@@ -104,22 +129,24 @@ def visit_crops(
     pts = np.asarray(trace, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
         raise ValueError(f"trace must have shape (N >= 2, 2), got {pts.shape}")
-    grey = None if image is None else _grey(image)
-    g_lo, g_hi = (0.0, 0.0) if grey is None else (float(grey.min()), float(grey.max()))
+    img, to_unit = (None, 1.0) if image is None else _channels(image)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     s = p.size
     half = (s - 1) / 2.0
     u, v = np.meshgrid(np.arange(s) - half, np.arange(s) - half)  # u along the strand, v across
     marker = np.exp(-(u**2 + v**2) / (2 * p.sigma**2)).astype(np.float32)
-    out = np.zeros((len(visits), 3, s, s), dtype=np.float32)
+    out = np.zeros((len(visits), p.channels, s, s), dtype=np.float32)
     for k, vis in enumerate(visits):
         a = folded_angle(vis.heading)
         c, sn = math.cos(a), math.sin(a)
         cx, cy = vis.xy
-        if grey is not None:
+        if img is not None:
             x = cx + p.scale * (c * u - sn * v)
             y = cy + p.scale * (sn * u + c * v)
-            out[k, 0] = np.clip(_bilinear(grey, x, y), g_lo, g_hi)  # no float32 round-off overshoot
+            vals = _bilinear(img, x, y) * np.float32(to_unit)
+            out[k, 0] = vals.mean(axis=2)
+            if p.colour and vals.shape[2] == 3:
+                out[k, 3:6] = np.moveaxis(vals, 2, 0) - out[k, 0]
         reach = p.trace_reach * p.scale
         t0, t1 = max(vis.arc - reach, 0.0), min(vis.arc + reach, float(arc[-1]))
         t = np.linspace(t0, t1, max(int((t1 - t0) / (0.5 * p.scale)) + 2, 2))
@@ -143,10 +170,11 @@ def visit_crops(
 class OverUnderNet(nn.Module):
     """Three conv blocks, global average pooling, one logit (positive: this visit is over)."""
 
-    def __init__(self, width: int = 16) -> None:
+    def __init__(self, width: int = 16, in_channels: int = 6) -> None:
         super().__init__()
+        self.width, self.in_channels = width, in_channels
         layers: list[nn.Module] = []
-        cin = 3
+        cin = in_channels
         for cout in (width, 2 * width, 4 * width):
             layers += [
                 nn.Conv2d(cin, cout, 3, padding=1, bias=False),
@@ -163,17 +191,33 @@ class OverUnderNet(nn.Module):
         return self.head(self.features(x).mean(dim=(2, 3))).squeeze(1)
 
 
+def symmetric_logits(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """The logit averaged over the crop and its mirror images across and along the strand.
+
+    Mirroring the picture in the table plane keeps which strand is on top, and so does turning it
+    by 180 degrees (the crop is only defined up to the direction of travel), so the four views are
+    equally valid; averaging them removes what is left of the net's asymmetry."""
+    return 0.25 * (net(x) + net(x.flip(-1)) + net(x.flip(-2)) + net(x.flip(-1, -2)))
+
+
 class CnnClassifier:
     """:class:`OverUnderNet` behind the ``OverUnderClassifier`` interface, with a temperature."""
 
     def __init__(
-        self, net: OverUnderNet, temperature: float = 1.0, crop: CropParameters | None = None
+        self,
+        net: OverUnderNet,
+        temperature: float = 1.0,
+        crop: CropParameters | None = None,
+        symmetric: bool = True,
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be positive, got {temperature}")
         self.net = net.eval()
         self.temperature = float(temperature)
-        self.crop = crop or CropParameters()
+        self.crop = crop or CropParameters(colour=net.in_channels == 6)
+        if self.crop.channels != net.in_channels:
+            raise ValueError(f"crops have {self.crop.channels} channels, the net takes {net.in_channels}")
+        self.symmetric = symmetric
 
     def logits(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
         """Raw logits per visit (what :func:`~ltodo.topology.calibration.fit_temperature` takes)."""
@@ -181,7 +225,8 @@ class CnnClassifier:
             return np.zeros(0)
         x = torch.from_numpy(visit_crops(image, trace, visits, self.crop))
         with torch.no_grad():
-            return self.net(x).double().numpy()
+            z = symmetric_logits(self.net, x) if self.symmetric else self.net(x)
+        return z.double().numpy()
 
     def p_over(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
         """Calibrated probability that each visit is over."""
@@ -189,9 +234,15 @@ class CnnClassifier:
         return 1.0 / (1.0 + np.exp(-z))
 
     def save(self, path: str | Path) -> None:
-        """Weights, temperature and crop parameters in one file."""
+        """Weights, net shape, temperature and crop parameters in one file."""
         torch.save(
-            {"state_dict": self.net.state_dict(), "temperature": self.temperature, "crop": asdict(self.crop)},
+            {
+                "state_dict": self.net.state_dict(),
+                "net": {"width": self.net.width, "in_channels": self.net.in_channels},
+                "temperature": self.temperature,
+                "crop": asdict(self.crop),
+                "symmetric": self.symmetric,
+            },
             str(path),
         )
 
@@ -199,6 +250,8 @@ class CnnClassifier:
     def load(cls, path: str | Path) -> CnnClassifier:
         """A classifier saved by :meth:`save`; raises ``FileNotFoundError`` if there are no weights."""
         blob = torch.load(str(path), map_location="cpu", weights_only=True)
-        net = OverUnderNet()
+        shape = blob.get("net", {"width": 16, "in_channels": 3})
+        net = OverUnderNet(int(shape["width"]), int(shape["in_channels"]))
         net.load_state_dict(blob["state_dict"])
-        return cls(net, float(blob["temperature"]), CropParameters(**blob["crop"]))
+        crop = CropParameters(**{"colour": False, **blob["crop"]})
+        return cls(net, float(blob["temperature"]), crop, bool(blob.get("symmetric", False)))

@@ -1,4 +1,4 @@
-"""The (untrained) over/under CNN: crops, shapes, invariances, calibration hook, save/load."""
+"""The over/under CNN: crops, shapes, invariances, calibration hook, save/load (untrained nets)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from ltodo.topology.classifier import (  # noqa: E402
     CropParameters,
     OverUnderNet,
     folded_angle,
+    symmetric_logits,
     visit_crops,
 )
 from ltodo.topology.trace_crossings import crossings_from_trace  # noqa: E402
@@ -26,10 +27,13 @@ def image() -> np.ndarray:
     return img
 
 
-def test_crops_have_three_channels_and_mark_the_crossing():
+def test_crops_have_six_channels_and_mark_the_crossing():
     visits = crossings_from_trace(X)
     crops = visit_crops(image(), X, visits)
-    assert crops.shape == (2, 3, 32, 32) and crops.dtype == np.float32
+    assert crops.shape == (2, 6, 32, 32) and crops.dtype == np.float32
+    assert np.allclose(crops[:, 3:], 0, atol=1e-6)  # a white strand on black: no chroma
+    grey = visit_crops(image(), X, visits, CropParameters(colour=False))
+    assert grey.shape == (2, 3, 32, 32) and np.allclose(grey, crops[:, :3])
     assert crops[:, 2].max() == pytest.approx(np.exp(-0.5 / (2 * 1.5**2)), rel=1e-5)
     assert crops[:, 2, 15:17, 15:17].min() == crops[:, 2].max()
     # the visit's own strand runs along +x in channel 1: the middle rows hold it
@@ -48,7 +52,36 @@ def test_travel_direction_does_not_change_the_crop():
 
 def test_no_image_leaves_the_image_channel_empty():
     crops = visit_crops(None, X, crossings_from_trace(X), CropParameters(size=16))
-    assert crops.shape == (2, 3, 16, 16) and not crops[:, 0].any()
+    assert crops.shape == (2, 6, 16, 16) and not crops[:, 0].any() and not crops[:, 3:].any()
+
+
+def test_chroma_is_the_colour_minus_the_grey_level():
+    img = np.zeros((64, 64, 3), dtype=np.uint8)
+    img[..., 0] = 200  # red everywhere
+    crops = visit_crops(img, X, crossings_from_trace(X))
+    g = 200 / 255 / 3
+    assert np.allclose(crops[:, 0], g, atol=1e-5)
+    assert np.allclose(crops[:, 3], 200 / 255 - g, atol=1e-5) and np.allclose(crops[:, 4], -g, atol=1e-5)
+
+
+def test_symmetric_logits_are_invariant_to_flips():
+    torch.manual_seed(3)
+    net = OverUnderNet().eval()
+    x = torch.randn(4, 6, 32, 32)
+    with torch.no_grad():
+        a, b = symmetric_logits(net, x), symmetric_logits(net, x.flip(-1))
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_a_grey_net_loads_with_grey_crops(tmp_path):
+    torch.manual_seed(4)
+    clf = CnnClassifier(OverUnderNet(8, in_channels=3))
+    assert clf.crop.channels == 3
+    clf.save(tmp_path / "g.pt")
+    back = CnnClassifier.load(tmp_path / "g.pt")
+    assert back.net.in_channels == 3 and not back.crop.colour
+    with pytest.raises(ValueError, match="channels"):
+        CnnClassifier(OverUnderNet(8, in_channels=3), crop=CropParameters())
 
 
 def test_untrained_net_gives_probabilities_and_the_temperature_applies():
