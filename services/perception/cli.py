@@ -3,6 +3,7 @@
 ltodo data make --kind synth|sim --n N --seed S --out DIR     training samples (``data_main``)
 ltodo train tracer --out models/tracer --seed 0 ...           train the learned tracer (``train_main``)
 ltodo train endpoints --out models/endpoints --seed 0 ...     train the learned endpoint detector
+ltodo train classifier --out models/classifier --seed 0 ...   train the over/under classifier
 ltodo trace IMAGE.png [--start X,Y] [--tracer analytic|learned] [--json] [--overlay OUT.png]  (``main``)
 
 Synthetic samples use the simulator's layout (``DIR/index.json``, ``DIR/NNNNNN/rgb.png`` and
@@ -135,9 +136,14 @@ def train_main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--base", type=int, default=TracerConfig().base, help="channels of the first U-Net level")
     _endpoint_parser(sub)
+    from services.perception import classifier_cli
+
+    classifier_cli.add_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "endpoints":
         return _train_endpoints(args, argv)
+    if args.command == "classifier":
+        return classifier_cli.main(args, argv)
     from ltodo.perception.synth import SynthParams, render
     from ltodo.perception.train import TrainImage, TrainSettings, train, write_model_card
 
