@@ -14,8 +14,9 @@ over a 3 x 3 window above a threshold, thinned by non-maximum suppression in ima
 to sub-cell precision by the probability-weighted centroid of the 3 x 3 neighbourhood.
 
 Training (:func:`train`) uses random 96 x 96 crops of the 1/4-scale features (384 image pixels),
-half of them centred near a labelled end, with dihedral flips, RGB channel permutation, gain, offset
-and noise, and Gaussian labels rendered after the flip (so a label never lands half a cell off).
+most of them centred near a labelled end or a crossing (hard negatives), with dihedral flips, RGB
+channel permutation, gain, offset and noise, and Gaussian labels rendered after the flip (so a
+label never lands half a cell off).
 Procedural renders get their plugs drawn here (:func:`add_plugs`), so which end is plugged is known.
 
 Example::
@@ -49,7 +50,7 @@ OFFSET = 1.5  # image x of output cell 0's centre: input pixel 0 of a 4x box fil
 class EndpointConfig:
     """Network width and label shape. Saved with the weights."""
 
-    base: int = 12  # channels at 1/4 scale; 2x, 3x, 4x at 1/8, 1/16, 1/32
+    base: int = 16  # channels at 1/4 scale; 2x, 3x, 4x at 1/8, 1/16, 1/32
     sigma: float = 0.8  # Gaussian label, output cells (8 image px each)
 
 
@@ -60,6 +61,7 @@ class DetectParams:
     threshold: float = 0.4  # peak probability of a detection
     nms_radius: float = 16.0
     max_endpoints: int = 32
+    flip: bool = True  # average with the 180-degree rotated image
     threads: int = 1  # one image; a second torch thread is slower on a busy 2-core machine
 
 
@@ -160,6 +162,17 @@ def peaks(
     return np.asarray(out), np.asarray(sc)
 
 
+def _rotated_pass(model: nn.Module, x: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor:
+    """Probabilities of the 180-degree rotated input, mapped back onto the unrotated cells.
+
+    Output cell j is centred on input pixel 2j; after a flip of an input of odd size n, pixel k goes
+    to n - 1 - k, an even pixel again, so the cells line up. An even side is padded by one first."""
+    h, w = x.shape[-2:]
+    xp = F.pad(x, (0, 1 - w % 2, 0, 1 - h % 2))
+    out = torch.sigmoid(model(xp.flip(-1, -2)[None]))[0].flip(-1, -2)
+    return out[:, : out_hw[0], : out_hw[1]]
+
+
 class EndpointDetector:
     """Trained :class:`EndpointNet` with its config; ``detect`` gives free ends of a full image."""
 
@@ -186,12 +199,19 @@ class EndpointDetector:
 
     @torch.inference_mode()
     def heatmaps(self, rgb: np.ndarray) -> torch.Tensor:
-        """(2, H // 8, W // 8) probabilities: free ends, plugged ends."""
+        """(2, ceil(H / 8), ceil(W / 8)) probabilities (cells of 8 x 8 px): free ends, plugged ends.
+
+        With ``params.flip`` the mean of the image's and its 180-degree rotation's maps (fewer
+        spurious peaks, twice the network time)."""
         x = features(rgb)
         n = torch.get_num_threads()
         torch.set_num_threads(self.params.threads)
         try:
-            return torch.sigmoid(self.model.float()(x[None]))[0]
+            model = self.model.float()
+            prob = torch.sigmoid(model(x[None]))[0]
+            if self.params.flip:
+                prob = 0.5 * (prob + _rotated_pass(model, x, prob.shape[-2:]))
+            return prob
         finally:
             torch.set_num_threads(n)
 
@@ -213,12 +233,14 @@ class EndpointDetector:
 
 @dataclass
 class EndpointImage:
-    """An RGB image with its free ends and plugged ends (each (K, 2) x, y image pixels)."""
+    """An RGB image with its free ends and plugged ends (each (K, 2) x, y image pixels) and its
+    crossings, where a strand passing under another looks like two ends: the hard negatives."""
 
     rgb: np.ndarray
     free: np.ndarray
     plugged: np.ndarray
     source: str = ""
+    crossings: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def add_plugs(
@@ -261,11 +283,13 @@ def from_truth(rgb: np.ndarray, truth: dict, source: str = "sim") -> EndpointIma
     for c in truth["cables"]:
         free.append(c["endpoint_b"])
         (plugged if c.get("adapter_pixel") is not None else free).append(c["endpoint_a"])
+    cross = np.asarray([x["pixel"] for x in truth.get("crossings", [])], float).reshape(-1, 2)
     return EndpointImage(
         check_rgb(rgb),
         np.asarray(free, float).reshape(-1, 2),
         np.asarray(plugged, float).reshape(-1, 2),
         source,
+        cross,
     )
 
 
@@ -273,14 +297,17 @@ def synth_image(seed: int, width: int = 1032, height: int = 772, p_plug: float =
     """A procedural render (renderer plugs off) with plugs drawn by :func:`add_plugs`, labelled."""
     from ltodo.perception.synth import SynthParams, render
 
-    s = render(seed, SynthParams(width=width, height=height, p_plug=0.0), with_crossings=False)
+    s = render(seed, SynthParams(width=width, height=height, p_plug=0.0))
     cables = [c.pixels for c in s.cables]
     rgb, plugged = add_plugs(
         s.rgb, cables, [c.width for c in s.cables], np.random.default_rng([seed, 7]), p_plug
     )
     free = [c[-1] for c in cables] + [c[0] for i, c in enumerate(cables) if i not in plugged]
     plug = [cables[i][0] for i in plugged]
-    return EndpointImage(rgb, np.asarray(free).reshape(-1, 2), np.asarray(plug).reshape(-1, 2), "synth")
+    cross = np.asarray([x.pixel for x in s.crossings], float).reshape(-1, 2)
+    return EndpointImage(
+        rgb, np.asarray(free).reshape(-1, 2), np.asarray(plug).reshape(-1, 2), "synth", cross
+    )
 
 
 @dataclass(frozen=True)
@@ -294,7 +321,8 @@ class EndpointTrainSettings:
     weight_decay: float = 1e-4
     seed: int = 0
     pos_weight: float = 30.0  # extra BCE weight on label pixels
-    p_centred: float = 0.6  # share of crops centred near a labelled end
+    p_centred: float = 0.45  # share of crops centred near a labelled end
+    p_crossing: float = 0.35  # share centred near a crossing (under-strands look like ends)
     checkpoint_every: int = 250
     threads: int = 1
     config: EndpointConfig = field(default_factory=EndpointConfig)
@@ -312,6 +340,7 @@ class _Pool:
             [(np.asarray(e, dtype=np.float64).reshape(-1, 2) - OFFSET) / DOWN for e in (im.free, im.plugged)]
             for im in images
         ]
+        self.crossings = [(np.asarray(im.crossings, float).reshape(-1, 2) - OFFSET) / DOWN for im in images]
 
 
 def _labels(pts: list[np.ndarray], size: int, sigma: float) -> torch.Tensor:
@@ -336,8 +365,12 @@ def make_batch(pool: _Pool, st: EndpointTrainSettings, rng: np.random.Generator)
         h, w = f.shape[-2:]
         ends = pool.ends[i]
         allp = np.concatenate(ends)
-        if len(allp) and rng.random() < st.p_centred:
+        cross = pool.crossings[i]
+        r = rng.random()
+        if len(allp) and r < st.p_centred:
             c = allp[int(rng.integers(len(allp)))] + rng.uniform(-s * 0.35, s * 0.35, 2)
+        elif len(cross) and r < st.p_centred + st.p_crossing:
+            c = cross[int(rng.integers(len(cross)))] + rng.uniform(-s * 0.35, s * 0.35, 2)
         else:
             c = np.array([rng.uniform(0, w), rng.uniform(0, h)])
         # Even crop origin at 1/4 scale, so output cells of the crop are output cells of the image.
@@ -510,7 +543,8 @@ plugs (`add_plugs`). The benchmark uses seeds from 1000 and the `unseen` tier, n
 
 ## Training
 {metrics["steps"]} steps of batch {st["batch"]} random {st["crop"]} x {st["crop"]} crops at 1/4 scale
-({int(100 * st["p_centred"])} % centred near an end), dihedral flips, RGB permutation, gain, offset,
+({int(100 * st["p_centred"])} % centred near an end, {int(100 * st.get("p_crossing", 0))} % near a
+crossing), dihedral flips, RGB permutation, gain, offset,
 noise; AdamW lr {st["lr"]} (one-cycle), weight decay {st["weight_decay"]}, BCE with label weight
 1 + {st["pos_weight"]}, Gaussian labels sigma {cfg["sigma"]} cells; seed {st["seed"]}, {st["threads"]}
 CPU thread(s), {metrics["train_seconds"]} s of training (+ {metrics.get("data_seconds", 0)} s making the

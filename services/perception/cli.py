@@ -178,14 +178,14 @@ def _endpoint_parser(sub) -> None:
     p = sub.add_parser("endpoints", help="train models/endpoints/endpoints.pt")
     p.add_argument("--out", default="models/endpoints")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--synth", type=int, default=120, help="procedural images (seeds 100000*seed + k)")
     p.add_argument("--sim", type=int, default=24, help="simulator frames per training tier (seeds seed..)")
     p.add_argument("--cache", default="/tmp/ltodo-tracer-data", help="where simulator frames are kept")
     p.add_argument("--threads", type=int, default=1, help="torch threads (a second one is slower when busy)")
-    p.add_argument("--base", type=int, default=12, help="channels at 1/4 scale")
+    p.add_argument("--base", type=int, default=16, help="channels at 1/4 scale")
 
 
 def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:

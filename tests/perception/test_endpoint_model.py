@@ -28,6 +28,19 @@ def test_shapes(tiny):
     assert det.heatmaps(rgb).shape == (2, 24, 32)
 
 
+@pytest.mark.parametrize("hw", [(48, 64), (47, 63), (48, 63)])
+def test_rotated_pass_lines_up_with_the_cells(hw):
+    # A network that only passes its input through (one 1x1 conv on the stride-2 cells) shows where
+    # each output cell samples the input: the rotated pass must sample the same pixels.
+    class Sample(torch.nn.Module):
+        def forward(self, x):
+            return torch.logit(x[:, :2, ::2, ::2].clamp(1e-4, 1 - 1e-4))
+
+    x = torch.rand(4, *hw)
+    out = torch.sigmoid(Sample()(x[None]))[0]
+    assert torch.allclose(em._rotated_pass(Sample(), x, out.shape[-2:]), out, atol=1e-5)
+
+
 @pytest.mark.parametrize(
     "bad",
     [
