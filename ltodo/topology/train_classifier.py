@@ -358,7 +358,7 @@ def build_crops(
 class ClassifierTrainSettings:
     """Optimisation settings (defaults: the shipped model)."""
 
-    steps: int = 4000
+    steps: int = 3000
     batch: int = 128
     lr: float = 3e-3
     weight_decay: float = 1e-4

@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("classifier", help="train models/classifier/classifier.pt (over/under)")
     p.add_argument("--out", default="models/classifier")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--width", type=int, default=16, help="channels of the first conv block")

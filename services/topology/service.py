@@ -7,10 +7,12 @@ the potential knots kept after the exact check (``KnotRange.first``/``last`` ind
 the pinch and cage grasps for the first knot (``position`` is left unset: no depth here).
 
 Over/under comes from an :class:`~ltodo.topology.cable_state.OverUnderClassifier` given to
-:class:`Topology`. No classifier is trained yet, so by default a request whose cable crosses itself
-is answered ``ERROR_CODE_UNSUPPORTED`` (a cable without self-crossings needs no labels and gets a full
-answer). ``Trace`` has no field for labels, so labelled crossings cannot be sent here; callers that
-have labels use :func:`ltodo.topology.cable_state.analyze_traces` (or ``ltodo topology``) directly.
+:class:`Topology`, else from the weights named by the ``classifier`` setting: by default the shipped
+``models/classifier/classifier.pt`` (``ltodo train classifier``). With the setting empty there is
+none, and a request whose cable crosses itself is answered ``ERROR_CODE_UNSUPPORTED`` (a cable
+without self-crossings needs no labels and gets a full answer). ``Trace`` has no field for labels,
+so labelled crossings cannot be sent here; callers that have labels use
+:func:`ltodo.topology.cable_state.analyze_traces` (or ``ltodo topology``) directly.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from services.runtime.replies import error_reply, unsupported
 log = logging.getLogger(__name__)
 
 KEY = "ltodo/topology/analyze"
+# the shipped weights (ltodo.topology.classifier.DEFAULT_WEIGHTS, spelled out to keep torch unimported)
+DEFAULT_CLASSIFIER = str(Path(__file__).resolve().parents[2] / "models" / "classifier" / "classifier.pt")
 
 
 @dataclasses.dataclass
@@ -40,9 +44,9 @@ class TopologyConfig(RuntimeConfig):
     """Topology settings."""
 
     classifier: str = setting(
-        "",
-        "over/under classifier weights (a CnnClassifier.save file); empty: none, and requests whose "
-        "cable crosses itself are answered ERROR_CODE_UNSUPPORTED",
+        DEFAULT_CLASSIFIER,
+        "over/under classifier weights (a CnnClassifier.save file; default: the shipped ones); empty: "
+        "none, and requests whose cable crosses itself are answered ERROR_CODE_UNSUPPORTED",
     )
 
 

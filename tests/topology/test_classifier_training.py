@@ -146,3 +146,21 @@ def test_shipped_weights_label_a_procedural_scene():
         lab = label_visits(scene, scene.cables, [np.arange(21.0), np.arange(21.0)])
         p = {lv.trace: float(clf.p_over(scene.rgb, scene.cables[lv.trace], lv.visits)[0]) for lv in lab}
         assert p[over] > 0.5 > p[1 - over]
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no shipped classifier weights")
+def test_the_topology_service_uses_the_shipped_weights_by_default():
+    from ltodo_msgs import common_pb2, topology_pb2
+    from services.runtime.bus import FakeBus
+    from services.runtime.node import start
+    from services.runtime.registry import Registry
+    from services.topology.service import KEY, Topology, TopologyConfig
+    from tests.topology.state_cases import to_pixels, trefoil
+    from tests.topology.test_service import request
+
+    assert TopologyConfig().classifier == str(DEFAULT_WEIGHTS)
+    bus = FakeBus()
+    start(Topology(), TopologyConfig(instance="t"), bus, Registry.load())
+    px, _ = to_pixels(trefoil(200))
+    (reply,) = bus.query(KEY, request(px), topology_pb2.TopologyReply)
+    assert reply.error.code == common_pb2.ERROR_CODE_OK and len(reply.crossings) == 6
