@@ -14,11 +14,24 @@ Per step (handloom-notes section 1, made small for CPU):
    around the peak, limited to cable pixels, rotated back into the image.
 
 Stopping: EDGE (within ``edge_margin`` of the border), ENDPOINT (the heatmap peak falls below
-``stop_prob``: the cable ends, or a given endpoint is reached), RETRACE (the last three steps run
-along cable already traced, :func:`~ltodo.perception.trace.is_retrace`), STEP_LIMIT. A detected
-retrace first backtracks (up to ``max_backtracks`` times) to the step where it began and takes the
-second-best heatmap peak there instead: the usual cause is a wrong turn at a crossing, and the
-other strand is then the second peak.
+``stop_prob`` and the mask does not plainly go on, or a given endpoint is reached), RETRACE (the
+last three steps run along cable already traced, :func:`~ltodo.perception.trace.is_retrace`),
+STEP_LIMIT. The appendix's failure modes, and what each step does about them:
+
+- *retracing a loop*: a detected retrace first backtracks (up to ``max_backtracks`` times) to the
+  step where it began and takes the second-best heatmap peak there instead: the usual cause is a
+  wrong turn at a crossing, and the other strand is then the second peak;
+- *stepping onto a parallel cable*: the heatmap is weighted by the start cable's colours (several,
+  for a banded cable: :meth:`~ltodo.perception.mask.ColourMatch.along`), and a given endpoint
+  stops the trace only when it lies on the trace's line and the network does not see its own
+  cable going on (a trace passes other cables' ends and plugs);
+- *skipping a loop*: after the trace, second-best peaks on cable it never covered are followed
+  until they rejoin the trace the same way round after a longer way; that loop is spliced in
+  (:meth:`LearnedTracer._repair`);
+- *stopping short* (a bend the network has not learned): where the peak is below ``stop_prob`` but
+  the mask plainly goes on, one analytic step is taken instead (at most ``max_fallbacks``);
+- *leaving the image*: EDGE.
+
 The first points come from the analytic tracer (``init_steps`` steps), which fixes the direction.
 
 Example::
