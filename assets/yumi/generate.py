@@ -55,16 +55,16 @@ def _f(values) -> str:
 
 
 def _rpy_aligning_z(v: np.ndarray) -> tuple[float, float, float]:
-    """rpy of a frame whose z axis points along ``v`` (URDF fixed-axis roll-pitch-yaw)."""
+    """rpy of a frame whose z axis points along ``v`` (URDF fixed-axis roll-pitch-yaw).
+
+    With roll 0, ``R = Rz(yaw) Ry(pitch)`` maps z to (cos yaw sin pitch, sin yaw sin pitch,
+    cos pitch), so pitch and yaw follow from ``v`` directly; there is no gimbal-lock case (a
+    direction in the link's x-y plane is pitch pi/2, which a full rotation-matrix decomposition
+    gets wrong)."""
     z = v / np.linalg.norm(v)
-    x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    r = np.column_stack([x, y, z])
-    pitch = math.asin(-max(-1.0, min(1.0, r[2, 0])))
-    roll = math.atan2(r[2, 1], r[2, 2])
-    yaw = math.atan2(r[1, 0], r[0, 0])
-    return roll, pitch, yaw
+    pitch = math.atan2(math.hypot(z[0], z[1]), z[2])
+    yaw = math.atan2(z[1], z[0]) if math.hypot(z[0], z[1]) > 1e-12 else 0.0
+    return 0.0, pitch, yaw
 
 
 def _inertia_cylinder(mass: float, radius: float, length: float) -> tuple[float, float, float]:
@@ -209,8 +209,12 @@ def urdf() -> str:
         '<robot name="yumi">',
     ]
     parts.append(_box_link("world", [((-0.04, 0, 0.05), (0.3, 0.44, 0.1), DARK)], 5.0, (-0.04, 0, 0.05)))
+    # The torso narrows upwards like the real one and its front stays behind the shoulders
+    # (x = 0.03): at home the forearms hang beside its upper part (body frame z 0.1..0.29) and the
+    # hands hover in front of it, so a single wide box would hold them.
     body_boxes = [
-        ((-0.06, 0, 0.15), (0.26, 0.36, 0.3), GREY),
+        ((-0.08, 0, 0.05), (0.22, 0.36, 0.1), GREY),
+        ((-0.07, 0, 0.195), (0.2, 0.22, 0.19), GREY),
         ((-0.05, 0, 0.37), (0.16, 0.11, 0.16), GREY),
     ]
     parts.append(_box_link("yumi_body", body_boxes, 15.0, (-0.06, 0, 0.2)))

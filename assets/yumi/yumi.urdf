@@ -7,9 +7,11 @@
     <collision><origin xyz="-0.04 0 0.05"/><geometry><box size="0.3 0.44 0.1"/></geometry></collision>
   </link>
   <link name="yumi_body">
-    <inertial><origin xyz="-0.06 0 0.2"/><mass value="15.0"/><inertia ixx="0.2745" ixy="0" ixz="0" iyy="0.197" iyz="0" izz="0.2465"/></inertial>
-    <visual><origin xyz="-0.06 0 0.15"/><geometry><box size="0.26 0.36 0.3"/></geometry><material name="m_yumi_body"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.06 0 0.15"/><geometry><box size="0.26 0.36 0.3"/></geometry></collision>
+    <inertial><origin xyz="-0.06 0 0.2"/><mass value="15.0"/><inertia ixx="0.1745" ixy="0" ixz="0" iyy="0.073" iyz="0" izz="0.2225"/></inertial>
+    <visual><origin xyz="-0.08 0 0.05"/><geometry><box size="0.22 0.36 0.1"/></geometry><material name="m_yumi_body"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.08 0 0.05"/><geometry><box size="0.22 0.36 0.1"/></geometry></collision>
+    <visual><origin xyz="-0.07 0 0.195"/><geometry><box size="0.2 0.22 0.19"/></geometry><material name="m_yumi_body"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.07 0 0.195"/><geometry><box size="0.2 0.22 0.19"/></geometry></collision>
     <visual><origin xyz="-0.05 0 0.37"/><geometry><box size="0.16 0.11 0.16"/></geometry><material name="m_yumi_body"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="-0.05 0 0.37"/><geometry><box size="0.16 0.11 0.16"/></geometry></collision>
   </link>
@@ -36,9 +38,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_2_r">
-    <inertial><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><mass value="1.4"/><inertia ixx="0.00439626" ixy="0" ixz="0" iyy="0.00439626" iyz="0" izz="0.0016128"/></inertial>
-    <visual><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry></collision>
+    <inertial><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><mass value="1.4"/><inertia ixx="0.00439626" ixy="0" ixz="0" iyy="0.00439626" iyz="0" izz="0.0016128"/></inertial>
+    <visual><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.048"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.048"/></geometry></collision>
     <visual><origin xyz="-0.03 0.17283 0"/><geometry><sphere radius="0.048"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -53,9 +55,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_3_r">
-    <inertial><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><mass value="1.1"/><inertia ixx="0.00121407" ixy="0" ixz="0" iyy="0.00121407" iyz="0" izz="0.0009702"/></inertial>
-    <visual><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry></collision>
+    <inertial><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><mass value="1.1"/><inertia ixx="0.00121407" ixy="0" ixz="0" iyy="0.00121407" iyz="0" izz="0.0009702"/></inertial>
+    <visual><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.042"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.042"/></geometry></collision>
     <visual><origin xyz="-0.04188 0 0.07873"/><geometry><sphere radius="0.042"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -70,9 +72,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_4_r">
-    <inertial><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><mass value="1.0"/><inertia ixx="0.00279473" ixy="0" ixz="0" iyy="0.00279473" iyz="0" izz="0.0008"/></inertial>
-    <visual><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry></collision>
+    <inertial><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><mass value="1.0"/><inertia ixx="0.00279473" ixy="0" ixz="0" iyy="0.00279473" iyz="0" izz="0.0008"/></inertial>
+    <visual><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
     <visual><origin xyz="0.0405 0.16461 0"/><geometry><sphere radius="0.04"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -87,9 +89,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_5_r">
-    <inertial><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><mass value="0.8"/><inertia ixx="0.000979677" ixy="0" ixz="0" iyy="0.000979677" iyz="0" izz="0.0005184"/></inertial>
-    <visual><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry></collision>
+    <inertial><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><mass value="0.8"/><inertia ixx="0.000979677" ixy="0" ixz="0" iyy="0.000979677" iyz="0" izz="0.0005184"/></inertial>
+    <visual><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.036"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.036"/></geometry></collision>
     <visual><origin xyz="-0.027 0 0.10039"/><geometry><sphere radius="0.036"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -104,9 +106,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_6_r">
-    <inertial><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><mass value="0.5"/><inertia ixx="0.000193417" ixy="0" ixz="0" iyy="0.000193417" iyz="0" izz="0.000256"/></inertial>
-    <visual><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry></collision>
+    <inertial><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><mass value="0.5"/><inertia ixx="0.000193417" ixy="0" ixz="0" iyy="0.000193417" iyz="0" izz="0.000256"/></inertial>
+    <visual><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.032"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.032"/></geometry></collision>
     <visual><origin xyz="0.027 0.029 0"/><geometry><sphere radius="0.032"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -200,9 +202,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_2_l">
-    <inertial><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><mass value="1.4"/><inertia ixx="0.00439626" ixy="0" ixz="0" iyy="0.00439626" iyz="0" izz="0.0016128"/></inertial>
-    <visual><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.015 0.086415 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry></collision>
+    <inertial><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><mass value="1.4"/><inertia ixx="0.00439626" ixy="0" ixz="0" iyy="0.00439626" iyz="0" izz="0.0016128"/></inertial>
+    <visual><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.015 0.086415 0" rpy="0 1.5708 1.74266"/><geometry><cylinder radius="0.048" length="0.175414"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.048"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.048"/></geometry></collision>
     <visual><origin xyz="-0.03 0.17283 0"/><geometry><sphere radius="0.048"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -217,9 +219,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_3_l">
-    <inertial><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><mass value="1.1"/><inertia ixx="0.00121407" ixy="0" ixz="0" iyy="0.00121407" iyz="0" izz="0.0009702"/></inertial>
-    <visual><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.02094 0 0.039365" rpy="0 -0.488876 0"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry></collision>
+    <inertial><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><mass value="1.1"/><inertia ixx="0.00121407" ixy="0" ixz="0" iyy="0.00121407" iyz="0" izz="0.0009702"/></inertial>
+    <visual><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.02094 0 0.039365" rpy="0 0.488876 3.14159"/><geometry><cylinder radius="0.042" length="0.0891759"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.042"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.042"/></geometry></collision>
     <visual><origin xyz="-0.04188 0 0.07873"/><geometry><sphere radius="0.042"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -234,9 +236,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_4_l">
-    <inertial><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><mass value="1.0"/><inertia ixx="0.00279473" ixy="0" ixz="0" iyy="0.00279473" iyz="0" izz="0.0008"/></inertial>
-    <visual><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="0.02025 0.082305 0" rpy="0 -1.5708 0"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry></collision>
+    <inertial><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><mass value="1.0"/><inertia ixx="0.00279473" ixy="0" ixz="0" iyy="0.00279473" iyz="0" izz="0.0008"/></inertial>
+    <visual><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="0.02025 0.082305 0" rpy="0 1.5708 1.32955"/><geometry><cylinder radius="0.04" length="0.169519"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
     <visual><origin xyz="0.0405 0.16461 0"/><geometry><sphere radius="0.04"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -251,9 +253,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_5_l">
-    <inertial><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><mass value="0.8"/><inertia ixx="0.000979677" ixy="0" ixz="0" iyy="0.000979677" iyz="0" izz="0.0005184"/></inertial>
-    <visual><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="-0.0135 0 0.050195" rpy="0 -0.262734 0"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry></collision>
+    <inertial><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><mass value="0.8"/><inertia ixx="0.000979677" ixy="0" ixz="0" iyy="0.000979677" iyz="0" izz="0.0005184"/></inertial>
+    <visual><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="-0.0135 0 0.050195" rpy="0 0.262734 3.14159"/><geometry><cylinder radius="0.036" length="0.103957"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.036"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.036"/></geometry></collision>
     <visual><origin xyz="-0.027 0 0.10039"/><geometry><sphere radius="0.036"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
@@ -268,9 +270,9 @@
     <dynamics damping="0.5" friction="0"/>
   </joint>
   <link name="yumi_link_6_l">
-    <inertial><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><mass value="0.5"/><inertia ixx="0.000193417" ixy="0" ixz="0" iyy="0.000193417" iyz="0" izz="0.000256"/></inertial>
-    <visual><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
-    <collision><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry></collision>
+    <inertial><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><mass value="0.5"/><inertia ixx="0.000193417" ixy="0" ixz="0" iyy="0.000193417" iyz="0" izz="0.000256"/></inertial>
+    <visual><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
+    <collision><origin xyz="0.0135 0.0145 0" rpy="0 1.5708 0.821097"/><geometry><cylinder radius="0.032" length="0.0396232"/></geometry></collision>
     <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.032"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>
     <collision><origin xyz="0 0 0"/><geometry><sphere radius="0.032"/></geometry></collision>
     <visual><origin xyz="0.027 0.029 0"/><geometry><sphere radius="0.032"/></geometry><material name="yumi_grey"><color rgba="0.85 0.85 0.87 1"/></material></visual>

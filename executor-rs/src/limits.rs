@@ -91,9 +91,18 @@ pub const ARM_LIMITS: [JointLimits; ARM_DOFS] = [
 ];
 
 /// Home configuration of the left arm, radians: ABB joints (1, 2, 7, 3, 4, 5, 6) =
-/// (0, -130, -135, 30, 0, 40, 0) degrees, the folded "ready" pose often used for YuMi: elbows out,
-/// grippers in front of the body pointing down, well inside every limit.
-pub const LEFT_HOME: [f64; ARM_DOFS] = [
+/// (0, -130, 135, 30, 0, 40, 0) degrees. This is the usual YuMi "ready" pose (for example
+/// `L_HOME_STATE = [0, -130, 30, 0, 40, 0, 135]` in ABB joint order 1-6, 7 in Berkeley AUTOLab's
+/// `yumipy`, the interface the paper's lab drives its YuMi with): upper arm back and down, elbow
+/// out, the gripper in front of the body on its own side pointing forward and down, well inside
+/// every limit. With joint 7 at -135 degrees instead, the hands cross over the body.
+pub const LEFT_HOME: [f64; ARM_DOFS] =
+    [0.0, deg(-130.0), deg(135.0), deg(30.0), 0.0, deg(40.0), 0.0];
+
+/// Home configuration of the right arm, radians: the left home mirrored through the body's
+/// sagittal plane, which flips the signs of ABB joints 1 and 7 (chain indices 0 and 2):
+/// `R_HOME_STATE = [0, -130, 30, 0, 40, 0, -135]`.
+pub const RIGHT_HOME: [f64; ARM_DOFS] = [
     0.0,
     deg(-130.0),
     deg(-135.0),
@@ -102,11 +111,6 @@ pub const LEFT_HOME: [f64; ARM_DOFS] = [
     deg(40.0),
     0.0,
 ];
-
-/// Home configuration of the right arm, radians: the left home mirrored through the body's
-/// sagittal plane, which flips the signs of ABB joints 1 and 7 (chain indices 0 and 2).
-pub const RIGHT_HOME: [f64; ARM_DOFS] =
-    [0.0, deg(-130.0), deg(135.0), deg(30.0), 0.0, deg(40.0), 0.0];
 
 /// Both arms' home configuration as one 14-joint vector (left then right), radians.
 pub fn robot_home() -> [f64; ROBOT_DOFS] {

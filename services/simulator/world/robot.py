@@ -21,10 +21,11 @@ TABLE_URDF = REPO / "assets" / "table.urdf"
 ABB_ORDER = (1, 2, 7, 3, 4, 5, 6)
 ARMS = ("left", "right")
 _SIDE = {"left": "l", "right": "r"}
-# The executor's home (executor-rs/src/limits.rs): folded, grippers above the body, out of view.
+# The executor's home (executor-rs/src/limits.rs), the usual YuMi ready pose: arms folded, each
+# gripper in front of the body on its own side, pointing forward and down.
 HOME = {
-    "left": np.radians([0.0, -130.0, -135.0, 30.0, 0.0, 40.0, 0.0]),
-    "right": np.radians([0.0, -130.0, 135.0, 30.0, 0.0, 40.0, 0.0]),
+    "left": np.radians([0.0, -130.0, 135.0, 30.0, 0.0, 40.0, 0.0]),
+    "right": np.radians([0.0, -130.0, -135.0, 30.0, 0.0, 40.0, 0.0]),
 }
 FINGER_OPEN = 0.025  # m per finger
 
