@@ -81,8 +81,14 @@ pub struct PlanningResult {
     pub tried: usize,
     /// Whole planning time of accepted inputs (IK + Ruckig + limits + collision check).
     pub total: Summary,
-    /// The collision check of the planned path alone.
+    /// The collision checks of the primitive's segments, summed per input.
     pub collision: Summary,
+    /// Per input: whole planning time divided by its number of motion segments.
+    pub per_segment: Summary,
+    /// Every single motion segment of every accepted input (IK + Ruckig + its collision check).
+    pub segment: Summary,
+    /// Median number of motion segments (Ruckig trajectories; gripper dwells not counted).
+    pub segments_p50: usize,
     /// Median number of setpoints.
     pub setpoints_p50: usize,
 }
@@ -105,10 +111,16 @@ pub struct JitterResult {
 pub struct BenchReport {
     /// Control period, ms.
     pub period_ms: f64,
+    /// Length of each jitter run, s.
+    pub seconds: f64,
     /// Per primitive.
     pub planning: Vec<PlanningResult>,
     /// Per sink.
     pub jitter: Vec<JitterResult>,
+    /// Real-time setup of the loop thread in the jitter runs.
+    pub realtime: crate::rt::RtStatus,
+    /// Real-time setup of the planning thread (as the node's command thread).
+    pub planning_realtime: crate::rt::RtStatus,
 }
 
 /// Small deterministic generator (SplitMix64), so runs are comparable.
@@ -194,44 +206,62 @@ fn random_request(rng: &mut Rng, kind: usize) -> PrimitiveRequest {
 }
 
 fn bench_planning(model: &RobotModel, samples: usize, dt: f64) -> Vec<PlanningResult> {
+    let timings = RefCell::new(Vec::new());
     let ctx = PlanContext {
-        kinematics: &model.kinematics,
-        collision: &model.collision,
-        control_period: dt,
+        timings: Some(&timings),
+        ..PlanContext::new(&model.kinematics, &model.collision, dt)
     };
     let home = robot_home();
     let mut rng = Rng(42);
+    // One untimed plan first, so lazily initialised state does not count.
+    let _ = plan_primitive(&ctx, &home, &random_request(&mut Rng(1), 0));
     (0..7)
         .map(|kind| {
             let mut total = Vec::new();
             let mut collision = Vec::new();
+            let mut per_segment = Vec::new();
+            let mut segment = Vec::new();
+            let mut segments = Vec::new();
             let mut setpoints = Vec::new();
             let mut name = String::new();
             for _ in 0..samples {
                 let request = random_request(&mut rng, kind);
                 name = request.name().to_string();
+                timings.borrow_mut().clear();
                 let began = Instant::now();
                 let result = plan_primitive(&ctx, &home, &request);
-                let elapsed = began.elapsed();
+                let elapsed = began.elapsed().as_secs_f64() * 1e6;
                 if let Ok(planned) = result {
-                    total.push(elapsed.as_secs_f64() * 1e6);
-                    let began = Instant::now();
-                    let _ = model.collision.check_path(
-                        &model.kinematics,
-                        &home,
-                        planned.plan.setpoints.iter().map(|s| s.position.as_slice()),
+                    let times = timings.borrow();
+                    total.push(elapsed);
+                    collision.push(
+                        times
+                            .iter()
+                            .map(|t| t.collision.as_secs_f64() * 1e6)
+                            .sum::<f64>(),
                     );
-                    collision.push(began.elapsed().as_secs_f64() * 1e6);
+                    let motion_segments = planned
+                        .segments
+                        .iter()
+                        .filter(|s| s.name != "dwell")
+                        .count();
+                    per_segment.push(elapsed / motion_segments.max(1) as f64);
+                    segment.extend(times.iter().map(|t| t.total.as_secs_f64() * 1e6));
+                    segments.push(motion_segments);
                     setpoints.push(planned.plan.setpoints.len());
                 }
             }
             setpoints.sort_unstable();
+            segments.sort_unstable();
             PlanningResult {
                 primitive: name,
                 accepted: total.len(),
                 tried: samples,
                 total: summary(total),
                 collision: summary(collision),
+                per_segment: summary(per_segment),
+                segment: summary(segment),
+                segments_p50: segments.get(segments.len() / 2).copied().unwrap_or(0),
                 setpoints_p50: setpoints.get(setpoints.len() / 2).copied().unwrap_or(0),
             }
         })
@@ -279,33 +309,47 @@ impl<F: Fn(Vec<u8>)> SetpointSink for TimingSink<F> {
     }
 }
 
-fn jitter_run<F: Fn(Vec<u8>)>(
+/// Streams `motion` on a fresh thread with the node's real-time setup, timing every publication.
+fn jitter_run<F: Fn(Vec<u8>) + Send>(
     name: &str,
     motion: &Motion,
     period: Duration,
     forward: F,
-) -> JitterResult {
-    let sink = TimingSink {
-        times: RefCell::new(Vec::with_capacity(motion.plan.setpoints.len())),
-        forward,
-    };
-    let params = StreamParams {
-        period,
-        stop_limits: scaled_robot_limits(1.0),
-    };
-    let report = stream(motion, &sink, &Interrupt::default(), &params);
-    let times = sink.times.into_inner();
+) -> (JitterResult, crate::rt::RtStatus) {
+    let (times, report, rt) = std::thread::scope(|scope| {
+        std::thread::Builder::new()
+            .name(format!("bench-{name}"))
+            .spawn_scoped(scope, || {
+                let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
+                let sink = TimingSink {
+                    times: RefCell::new(Vec::with_capacity(motion.plan.setpoints.len())),
+                    forward,
+                };
+                let params = StreamParams {
+                    period,
+                    stop_limits: scaled_robot_limits(1.0),
+                };
+                let report = stream(motion, &sink, &Interrupt::default(), &params);
+                (sink.times.into_inner(), report, rt)
+            })
+            .expect("spawn the bench thread")
+            .join()
+            .expect("the bench thread does not panic")
+    });
     let p = period.as_secs_f64() * 1e6;
     let jitter = times
         .windows(2)
         .map(|w| ((w[1] - w[0]).as_secs_f64() * 1e6 - p).abs())
         .collect();
-    JitterResult {
-        sink: name.to_string(),
-        setpoints: times.len(),
-        jitter: summary(jitter),
-        max_late_us: report.max_lateness.as_secs_f64() * 1e6,
-    }
+    (
+        JitterResult {
+            sink: name.to_string(),
+            setpoints: times.len(),
+            jitter: summary(jitter),
+            max_late_us: report.max_lateness.as_secs_f64() * 1e6,
+        },
+        rt,
+    )
 }
 
 fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Result<JitterResult> {
@@ -343,7 +387,7 @@ fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Res
         }
         publisher
     });
-    let result = jitter_run("zenoh", motion, period, |bytes| {
+    let (result, _) = jitter_run("zenoh", motion, period, |bytes| {
         let _ = tx.try_send(bytes);
     });
     drop(tx);
@@ -356,24 +400,33 @@ fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Res
 }
 
 fn markdown(report: &BenchReport) -> String {
-    let mut md = String::from(
-        "| primitive | planned | total p50 (ms) | total p99 (ms) | total max (ms) | collision p50 (ms) | setpoints p50 |\n|---|---|---|---|---|---|---|\n",
+    let mut md = format!(
+        "Planning (IK + Ruckig + collision check) from home on random reachable inputs; a segment is one Ruckig trajectory with its IK and collision check. Planning thread: {}.\n\n\
+         | primitive | planned | segments | total p50 (ms) | total p99 (ms) | collision p50 (ms) | per segment p50 (ms) | per segment p99 (ms) | single segment p99 (ms) | single segment max (ms) |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+        report.planning_realtime.summary()
     );
     for p in &report.planning {
         md.push_str(&format!(
-            "| {} | {}/{} | {:.1} | {:.1} | {:.1} | {:.1} | {} |\n",
+            "| {} | {}/{} | {} | {:.2} | {:.2} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
             p.primitive,
             p.accepted,
             p.tried,
+            p.segments_p50,
             p.total.p50_us / 1e3,
             p.total.p99_us / 1e3,
-            p.total.max_us / 1e3,
             p.collision.p50_us / 1e3,
-            p.setpoints_p50
+            p.per_segment.p50_us / 1e3,
+            p.per_segment.p99_us / 1e3,
+            p.segment.p99_us / 1e3,
+            p.segment.max_us / 1e3,
         ));
     }
     md.push_str(&format!(
-        "\n| sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) |\n|---|---|---|---|---|---|\n",
+        "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}.\n\n\
+         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) |\n|---|---|---|---|---|---|\n",
+        report.seconds,
+        report.realtime.summary(),
         report.period_ms
     ));
     for j in &report.jitter {
@@ -397,10 +450,20 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     }
     let dt = args.period_ms / 1e3;
     let period = Duration::from_secs_f64(dt);
-    let model = RobotModel::embedded();
-    let planning = bench_planning(&model, args.samples, dt);
+    // Planned on a thread set up like the node's command thread.
+    let (planning, planning_rt) = std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                let rt = crate::rt::setup_current_thread(false, crate::rt::PLANNING_PRIORITY);
+                let model = RobotModel::embedded();
+                (bench_planning(&model, args.samples, dt), rt)
+            })
+            .join()
+            .expect("the planning thread does not panic")
+    });
     let motion = hold_motion(args.seconds, dt);
-    let mut jitter = vec![jitter_run("null", &motion, period, |_| {})];
+    let (null, realtime) = jitter_run("null", &motion, period, |_| {});
+    let mut jitter = vec![null];
     if args.zenoh {
         match zenoh_run(args, &motion, period) {
             Ok(result) => jitter.push(result),
@@ -412,8 +475,11 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     }
     let report = BenchReport {
         period_ms: args.period_ms,
+        seconds: args.seconds,
         planning,
         jitter,
+        realtime,
+        planning_realtime: planning_rt,
     };
     eprintln!("{}", markdown(&report));
     match serde_json::to_string_pretty(&report) {

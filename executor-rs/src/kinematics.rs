@@ -17,7 +17,9 @@
 //! gives the same answer). A target none of them reaches within [`IkParameters`] tolerances is
 //! [`IkError::Unreachable`].
 
-use k::nalgebra::{self as na, Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
+use k::nalgebra::{
+    self as na, Isometry3, Matrix6, Matrix6x1, Translation3, Unit, UnitQuaternion, Vector3, Vector6,
+};
 
 use crate::limits::{ARM_DOFS, ARM_LIMITS};
 
@@ -116,6 +118,7 @@ pub enum IkError {
 pub struct Kinematics {
     chain: k::Chain<f64>,
     arms: [k::SerialChain<f64>; 2],
+    flat: [ArmChain; 2],
     /// IK tolerances and effort.
     pub parameters: IkParameters,
     not_sync: std::marker::PhantomData<std::cell::Cell<()>>,
@@ -144,6 +147,104 @@ pub fn pose_from(position: [f64; 3], quaternion_xyzw: [f64; 4]) -> Isometry3<f64
         Translation3::new(position[0], position[1], position[2]),
         UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z)),
     )
+}
+
+/// A flattened copy of one arm's serial chain from the `k` tree, for the hot loops (IK
+/// iterations, collision sampling): the fixed transform before each of the 7 revolute joints,
+/// their axes, and the fixed transform from the last joint to the tool centre point. Evaluating
+/// it allocates nothing and takes no lock; it is checked against `k`'s forward kinematics in the
+/// tests (`tests/kinematics.rs`).
+#[derive(Debug, Clone)]
+pub struct ArmChain {
+    /// Per joint: the transform from the previous joint's frame (after its rotation; the root for
+    /// the first) to this joint's frame before its rotation.
+    pre: [Isometry3<f64>; ARM_DOFS],
+    /// Per joint: the rotation axis in its own frame.
+    axes: [Unit<Vector3<f64>>; ARM_DOFS],
+    /// From the last joint's frame to the tool centre point.
+    tool: Isometry3<f64>,
+}
+
+impl ArmChain {
+    /// The chain of `serial` (7 revolute joints; fixed joints in between are folded in).
+    fn from_serial(serial: &k::SerialChain<f64>) -> Result<Self, IkError> {
+        let mut pre = [Isometry3::identity(); ARM_DOFS];
+        let mut axes = [Vector3::z_axis(); ARM_DOFS];
+        let mut pending = Isometry3::identity();
+        let mut n = 0;
+        for node in serial.iter() {
+            let joint = node.joint();
+            match joint.joint_type {
+                k::JointType::Fixed => pending *= joint.origin(),
+                k::JointType::Rotational { axis } if n < ARM_DOFS => {
+                    pre[n] = pending * joint.origin();
+                    axes[n] = axis;
+                    pending = Isometry3::identity();
+                    n += 1;
+                }
+                _ => {
+                    return Err(IkError::Description(format!(
+                        "joint `{}` of an arm chain is neither fixed nor one of {ARM_DOFS} revolute joints",
+                        joint.name
+                    )))
+                }
+            }
+        }
+        if n != ARM_DOFS {
+            return Err(IkError::Description(format!(
+                "an arm chain has {n} revolute joints, not {ARM_DOFS}"
+            )));
+        }
+        Ok(Self {
+            pre,
+            axes,
+            tool: pending,
+        })
+    }
+
+    /// World frames after each joint's rotation (frame `k` carries link `k + 1`), for joints `q`.
+    pub fn frames(&self, q: &[f64]) -> [Isometry3<f64>; ARM_DOFS] {
+        let mut frames = [Isometry3::identity(); ARM_DOFS];
+        let mut t = Isometry3::identity();
+        for (k, frame) in frames.iter_mut().enumerate() {
+            t = t * self.pre[k] * UnitQuaternion::from_axis_angle(&self.axes[k], q[k]);
+            *frame = t;
+        }
+        frames
+    }
+
+    /// Tool centre point pose for joints `q`.
+    pub fn tool(&self, q: &[f64]) -> Isometry3<f64> {
+        self.frames(q)[ARM_DOFS - 1] * self.tool
+    }
+
+    /// The fixed transform from joint `j - 1`'s frame (after its rotation; the root for `j = 0`)
+    /// to joint `j`'s frame before its rotation.
+    pub fn joint_offset(&self, j: usize) -> &Isometry3<f64> {
+        &self.pre[j]
+    }
+
+    /// The fixed transform from the last joint's frame to the tool centre point.
+    pub fn tool_offset(&self) -> &Isometry3<f64> {
+        &self.tool
+    }
+
+    /// Tool pose and geometric Jacobian (rows: linear then angular velocity, world frame).
+    fn tool_and_jacobian(&self, q: &[f64]) -> (Isometry3<f64>, na::SMatrix<f64, 6, 7>) {
+        let frames = self.frames(q);
+        let tool = frames[ARM_DOFS - 1] * self.tool;
+        let p = tool.translation.vector;
+        let mut j = na::SMatrix::<f64, 6, 7>::zeros();
+        for (k, frame) in frames.iter().enumerate() {
+            let axis = frame.rotation * self.axes[k].into_inner();
+            let linear = axis.cross(&(p - frame.translation.vector));
+            for r in 0..3 {
+                j[(r, k)] = linear[r];
+                j[(r + 3, k)] = axis[r];
+            }
+        }
+        (tool, j)
+    }
 }
 
 /// Small deterministic generator for the IK restarts (SplitMix64).
@@ -200,9 +301,14 @@ impl Kinematics {
             Ok(serial)
         };
         let arms = [arm(Side::Left)?, arm(Side::Right)?];
+        let flat = [
+            ArmChain::from_serial(&arms[0])?,
+            ArmChain::from_serial(&arms[1])?,
+        ];
         Ok(Self {
             chain,
             arms,
+            flat,
             parameters: IkParameters::default(),
             not_sync: std::marker::PhantomData,
         })
@@ -220,12 +326,26 @@ impl Kinematics {
         }
     }
 
-    /// Pose of the tool centre point of `side` in the robot base frame for joints `q` (chain
-    /// order, radians).
-    pub fn fk(&self, side: Side, q: &[f64; ARM_DOFS]) -> Isometry3<f64> {
+    /// The flattened chain of `side` (allocation-free FK and Jacobian).
+    pub fn arm_chain(&self, side: Side) -> &ArmChain {
+        match side {
+            Side::Left => &self.flat[0],
+            Side::Right => &self.flat[1],
+        }
+    }
+
+    /// Pose of the tool centre point of `side` from `k`'s own forward kinematics (the reference
+    /// the flattened [`ArmChain`] is tested against).
+    pub fn fk_reference(&self, side: Side, q: &[f64; ARM_DOFS]) -> Isometry3<f64> {
         let arm = self.arm(side);
         arm.set_joint_positions_unchecked(q);
         arm.end_transform()
+    }
+
+    /// Pose of the tool centre point of `side` in the robot base frame for joints `q` (chain
+    /// order, radians), from the flattened chain.
+    pub fn fk(&self, side: Side, q: &[f64; ARM_DOFS]) -> Isometry3<f64> {
+        self.arm_chain(side).tool(q)
     }
 
     /// Sets all 14 joints (left then right) and updates every link's world transform.
@@ -331,6 +451,7 @@ impl Kinematics {
     }
 
     /// One damped least-squares descent from `q`; returns the final joints and pose error.
+    /// Allocation-free: fixed-size matrices over the flattened chain.
     fn solve_from(
         &self,
         side: Side,
@@ -338,26 +459,23 @@ impl Kinematics {
         mut q: [f64; ARM_DOFS],
     ) -> ([f64; ARM_DOFS], (f64, f64)) {
         let p = self.parameters;
-        let arm = self.arm(side);
+        let arm = self.arm_chain(side);
         let lambda2 = p.damping * p.damping;
         let mut err = (f64::INFINITY, f64::INFINITY);
         for _ in 0..p.max_iterations {
-            arm.set_joint_positions_unchecked(&q);
-            let current = arm.end_transform();
+            let (current, j) = arm.tool_and_jacobian(&q);
             err = pose_error(&current, target);
             if err.0 <= p.position_tolerance && err.1 <= p.orientation_tolerance {
                 break;
             }
             let dp: Vector3<f64> = target.translation.vector - current.translation.vector;
             let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
-            let e = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
-            let j = k::jacobian(arm);
-            let jjt = &j * j.transpose() + na::DMatrix::<f64>::identity(6, 6) * lambda2;
-            let Some(inv) = jjt.try_inverse() else {
+            let e: Matrix6x1<f64> = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
+            let jjt: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * lambda2;
+            let Some(chol) = jjt.cholesky() else {
                 break;
             };
-            let e = na::DVector::from_column_slice(e.as_slice());
-            let dq = j.transpose() * inv * e;
+            let dq = j.transpose() * chol.solve(&e);
             let norm = dq.norm();
             let scale = if norm > p.max_step {
                 p.max_step / norm
@@ -383,11 +501,52 @@ mod tests {
         let kin = Kinematics::embedded();
         let left = kin.fk(Side::Left, &LEFT_HOME);
         let right = kin.fk(Side::Right, &RIGHT_HOME);
-        // The homes mirror each other through the y = 0 plane (the hands cross over the body:
-        // the left hand is at y < 0).
+        // The homes mirror each other through the y = 0 plane, each hand on its own side, in
+        // front of the body and above the table.
         assert!((left.translation.x - right.translation.x).abs() < 1e-3);
         assert!((left.translation.y + right.translation.y).abs() < 1e-3);
         assert!((left.translation.z - right.translation.z).abs() < 1e-3);
+        assert!(left.translation.y > 0.1, "{left}");
+        assert!(
+            left.translation.x > 0.05 && left.translation.z > 0.1,
+            "{left}"
+        );
+    }
+
+    #[test]
+    fn the_flattened_chains_agree_with_k() {
+        let kin = Kinematics::embedded();
+        let mut rng = SplitMix(3);
+        for side in Side::BOTH {
+            for _ in 0..200 {
+                let mut q = [0.0; ARM_DOFS];
+                for (v, l) in q.iter_mut().zip(ARM_LIMITS.iter()) {
+                    *v = l.min_position + (l.max_position - l.min_position) * rng.next_unit();
+                }
+                let (dp, dr) = pose_error(&kin.fk(side, &q), &kin.fk_reference(side, &q));
+                assert!(dp < 1e-12 && dr < 1e-9, "{side:?} {q:?}: {dp} {dr}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_jacobian_matches_finite_differences() {
+        let kin = Kinematics::embedded();
+        let chain = kin.arm_chain(Side::Right);
+        let q = [0.3, -1.0, 0.5, 0.2, -0.4, 0.6, 0.1];
+        let (tool, j) = chain.tool_and_jacobian(&q);
+        let h = 1e-7;
+        for k in 0..ARM_DOFS {
+            let mut qh = q;
+            qh[k] += h;
+            let moved = chain.tool(&qh);
+            let dp = (moved.translation.vector - tool.translation.vector) / h;
+            let dr = (moved.rotation * tool.rotation.inverse()).scaled_axis() / h;
+            for r in 0..3 {
+                assert!((j[(r, k)] - dp[r]).abs() < 1e-5, "linear {r} {k}");
+                assert!((j[(r + 3, k)] - dr[r]).abs() < 1e-5, "angular {r} {k}");
+            }
+        }
     }
 
     #[test]

@@ -15,6 +15,7 @@
 //! - [`validate`]: command checks, each mapped to an `ErrorCode`;
 //! - [`supervisor`]: the decision state machine (busy, e-stop latch, commanded state);
 //! - [`stream`]: the real-time setpoint loop, generic over its sink;
+//! - [`rt`]: best-effort real-time setup of the loop thread (memory locking, `SCHED_FIFO`);
 //! - [`node`]: Zenoh session, declarations and threads;
 //! - [`config`]: the node's layered configuration;
 //! - [`codec`], [`plan_json`], [`bench`], [`cli`]: the `codec`, `plan`, `bench` and `run`
@@ -34,6 +35,7 @@ pub mod plan_json;
 pub mod planner;
 pub mod primitives;
 pub mod registry;
+pub mod rt;
 pub mod stream;
 pub mod supervisor;
 pub mod validate;

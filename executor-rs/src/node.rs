@@ -28,7 +28,12 @@
 //! decides, replies and hands accepted motions to the streaming thread (a plain `std::thread`,
 //! no async runtime) over a channel; cancel and e-stop reach it through a lock-free
 //! [`Interrupt`]. The streaming thread hands setpoints, then the result and the robot state, in
-//! that order, to the publisher thread, which owns the Zenoh publishers. The status queryable answers from a Zenoh callback (it only encodes).
+//! that order, to the publisher thread, which owns the Zenoh publishers. The status queryable
+//! answers from a Zenoh callback (it only encodes). At its start the streaming thread applies the
+//! best-effort real-time setup of [`crate::rt`] (memory locked, `SCHED_FIFO`, stack pre-faulted);
+//! what it achieved is logged and reported in the status details (`realtime`). The command thread,
+//! which plans, runs at a lower `SCHED_FIFO` priority when permitted, so planning stays a few
+//! milliseconds on a loaded machine and never delays a setpoint.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
@@ -189,7 +194,18 @@ fn streaming_thread(
     supervisor: Arc<Mutex<Supervisor>>,
     interrupt: Arc<Interrupt>,
     period: Duration,
+    realtime: Arc<std::sync::OnceLock<String>>,
 ) {
+    let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
+    if rt.fifo_priority.is_some() && rt.memory_locked {
+        tracing::info!(realtime = %rt.summary(), "setpoint thread is real-time");
+    } else {
+        tracing::warn!(
+            realtime = %rt.summary(),
+            "setpoint thread runs without full real-time setup; jitter may suffer under load"
+        );
+    }
+    let _ = realtime.set(rt.summary());
     let params = StreamParams {
         period,
         stop_limits: scaled_robot_limits(1.0),
@@ -213,7 +229,11 @@ fn streaming_thread(
             },
             other => other,
         };
-        lock(&supervisor).finish(report.command_id, &report.final_position);
+        {
+            let mut s = lock(&supervisor);
+            s.apply_gripper_events(&motion.gripper[..report.grippers_sent]);
+            s.finish(report.command_id, &report.final_position);
+        }
         let (status, error) = outcome.to_status(report.command_id);
         let result = msgs::MotionResult {
             header: Some(headers.result.next()),
@@ -327,6 +347,7 @@ struct StatusInfo {
     control_period_ms: f64,
     connect: String,
     headers: HeaderSource,
+    realtime: Arc<std::sync::OnceLock<String>>,
 }
 
 fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::ServiceStatus {
@@ -356,6 +377,7 @@ fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::Se
             ),
             detail("estopped", estop.is_some().to_string()),
             detail("estop_reason", estop.unwrap_or_default()),
+            detail("realtime", info.realtime.get().cloned().unwrap_or_default()),
         ],
         registry_digest: info.digest.clone(),
     }
@@ -435,12 +457,16 @@ pub fn run(
         .spawn(move || publisher_thread(out_rx, outputs))
         .context("cannot start the publisher thread")?;
     let (job_tx, job_rx) = mpsc::channel::<Motion>();
+    let realtime = Arc::new(std::sync::OnceLock::new());
     let streamer = {
         let supervisor = supervisor.clone();
         let interrupt = interrupt.clone();
+        let realtime = realtime.clone();
         std::thread::Builder::new()
             .name("setpoint-stream".into())
-            .spawn(move || streaming_thread(job_rx, out_tx, supervisor, interrupt, period))
+            .spawn(move || {
+                streaming_thread(job_rx, out_tx, supervisor, interrupt, period, realtime)
+            })
             .context("cannot start the streaming thread")?
     };
 
@@ -451,6 +477,7 @@ pub fn run(
         control_period_ms: config.control_period_ms,
         connect: config.connect.join(","),
         headers: HeaderSource::default(),
+        realtime,
     });
     let status_queryable = {
         let supervisor = supervisor.clone();
@@ -489,6 +516,8 @@ pub fn run(
         std::thread::Builder::new()
             .name("commands".into())
             .spawn(move || {
+                let rt = crate::rt::setup_current_thread(false, crate::rt::PLANNING_PRIORITY);
+                tracing::info!(realtime = %rt.summary(), "command (planning) thread");
                 while !stopping.load(Ordering::SeqCst) {
                     match command_queryable.recv_timeout(COMMAND_POLL) {
                         Ok(Some(query)) => handle_command(&ctx, &query),

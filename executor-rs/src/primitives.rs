@@ -22,11 +22,15 @@
 //! | `perturbation` | OPEN, approach, descend, PINCH, raise, translate by `offset`, lower, OPEN, retreat |
 //! | `pick_place` | OPEN, approach, descend, PINCH, lift, transfer (above `place`), descend, OPEN, retreat |
 //!
-//! After expansion the whole primitive is checked: every setpoint inside the position, velocity
-//! and acceleration limits (`OUT_OF_LIMITS`) and the whole path free of collisions with the
-//! table, the other arm and the arm itself ([`crate::collision`], `COLLISION`). A pose no joint
-//! configuration reaches is `UNREACHABLE`. So a command either streams completely planned or not
-//! at all.
+//! Every segment is collision-checked as it is planned, from the joints it starts at, against
+//! the table, the other arm and the arm itself ([`crate::collision`], `COLLISION`), so the whole
+//! primitive (the concatenation of its segments) is checked before anything moves; after
+//! expansion every setpoint is checked against the position, velocity and acceleration limits
+//! (`OUT_OF_LIMITS`). A pose no joint configuration reaches is `UNREACHABLE`. So a command
+//! either streams completely planned or not at all.
+
+use std::cell::RefCell;
+use std::time::{Duration, Instant};
 
 use k::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
@@ -55,6 +59,10 @@ pub const MAX_TRAVEL: f64 = 0.5;
 pub const DEFAULT_LIFT: f64 = 0.15;
 /// Default separation of the endpoint separation when the command leaves it 0, metres.
 pub const DEFAULT_SEPARATION: f64 = 0.2;
+/// Longest straight tool-path piece of a move in free space (approach, transfer), metres.
+pub const TRANSIT_STEP: f64 = 0.05;
+/// Largest tool rotation per piece of a move in free space, radians.
+pub const TRANSIT_ANGLE_STEP: f64 = 0.3;
 /// IK solutions tried per arm for a free (joint-space) move.
 pub const FREE_MOVE_CANDIDATES: usize = 4;
 /// Tolerance on a quaternion's norm.
@@ -402,10 +410,41 @@ pub struct PlanContext<'a> {
     pub collision: &'a CollisionModel,
     /// Control period, seconds.
     pub control_period: f64,
+    /// When set, the planning time of every motion segment (IK, Ruckig and its collision check)
+    /// is appended here, in order (for the benchmark).
+    pub timings: Option<&'a RefCell<Vec<SegmentTime>>>,
+}
+
+impl<'a> PlanContext<'a> {
+    /// A context without timing.
+    pub fn new(
+        kinematics: &'a Kinematics,
+        collision: &'a CollisionModel,
+        control_period: f64,
+    ) -> Self {
+        Self {
+            kinematics,
+            collision,
+            control_period,
+            timings: None,
+        }
+    }
+}
+
+/// Planning time of one motion segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SegmentTime {
+    /// Segment name (`approach`, `descend`, ...).
+    pub name: &'static str,
+    /// IK, Ruckig and collision check of this segment.
+    pub total: Duration,
+    /// The collision check alone.
+    pub collision: Duration,
 }
 
 struct Builder<'a> {
     ctx: &'a PlanContext<'a>,
+    primitive: &'static str,
     limits: KinematicLimits,
     q: [f64; ROBOT_DOFS],
     setpoints: Vec<Setpoint>,
@@ -420,9 +459,10 @@ fn arm_of(q: &[f64; ROBOT_DOFS], side: Side) -> [f64; ARM_DOFS] {
 }
 
 impl<'a> Builder<'a> {
-    fn new(ctx: &'a PlanContext<'a>, start: [f64; ROBOT_DOFS]) -> Self {
+    fn new(ctx: &'a PlanContext<'a>, primitive: &'static str, start: [f64; ROBOT_DOFS]) -> Self {
         Self {
             ctx,
+            primitive,
             limits: scaled_robot_limits(PRIMITIVE_SPEED_SCALE),
             q: start,
             setpoints: Vec::new(),
@@ -448,19 +488,43 @@ impl<'a> Builder<'a> {
     }
 
     /// One Ruckig segment from the current joints to `target` (both at rest).
-    fn joints(&mut self, name: &'static str, target: [f64; ROBOT_DOFS]) -> Result<(), Rejection> {
+    fn plan_segment(
+        &self,
+        name: &'static str,
+        target: &[f64; ROBOT_DOFS],
+    ) -> Result<Plan, Rejection> {
         let request = PlanRequest {
             start: KinematicState::at_rest(self.q.to_vec()),
             target: KinematicState::at_rest(target.to_vec()),
             limits: self.limits.clone(),
             control_period: self.ctx.control_period,
         };
-        let plan = planner::plan(&request).map_err(|e| {
+        planner::plan(&request).map_err(|e| {
             Rejection::new(ErrorCode::PlanningFailed, format!("segment `{name}`: {e}"))
-        })?;
+        })
+    }
+
+    /// The collision check of `plan`, which starts at the current joints.
+    fn check_segment(&self, name: &'static str, plan: &Plan) -> Result<(), Rejection> {
+        self.ctx
+            .collision
+            .check_path(
+                &self.q,
+                plan.setpoints.iter().map(|s| s.position.as_slice()),
+            )
+            .map_err(|hit| {
+                Rejection::new(
+                    ErrorCode::Collision,
+                    format!("{} during `{name}`: {hit}", self.primitive),
+                )
+            })
+    }
+
+    /// Appends a planned and checked segment ending at `target`.
+    fn push_plan(&mut self, name: &'static str, target: [f64; ROBOT_DOFS], plan: Plan) {
         self.q = target;
         if plan.duration == 0.0 {
-            return Ok(());
+            return;
         }
         let offset = self.offset_time();
         let setpoints = plan
@@ -472,6 +536,32 @@ impl<'a> Builder<'a> {
             })
             .collect();
         self.push_segment(name, setpoints);
+    }
+
+    fn record(&self, name: &'static str, began: Instant, collision: Duration) {
+        if let Some(timings) = self.ctx.timings {
+            timings.borrow_mut().push(SegmentTime {
+                name,
+                total: began.elapsed(),
+                collision,
+            });
+        }
+    }
+
+    /// One segment to `target`: planned, checked, appended; `began` is when its work (IK
+    /// included) started.
+    fn joints(
+        &mut self,
+        name: &'static str,
+        target: [f64; ROBOT_DOFS],
+        began: Instant,
+    ) -> Result<(), Rejection> {
+        let plan = self.plan_segment(name, &target)?;
+        let check = Instant::now();
+        self.check_segment(name, &plan)?;
+        let collision = check.elapsed();
+        self.push_plan(name, target, plan);
+        self.record(name, began, collision);
         Ok(())
     }
 
@@ -501,14 +591,35 @@ impl<'a> Builder<'a> {
             })
     }
 
-    /// A joint-space move that ends with the tools at `targets`. Several IK solutions per arm
-    /// are tried, nearest first, and the first combination whose segment is free of collisions
-    /// is taken (a joint-space move from a far configuration can sweep an arm through the body).
+    /// A joint-space move that ends with the tools at `targets`. The IK solution nearest the
+    /// current joints is tried first; if that segment collides, up to
+    /// [`FREE_MOVE_CANDIDATES`] solutions per arm are tried, nearest first, and the first
+    /// combination whose segment is free of collisions is taken (a joint-space move from a far
+    /// configuration can sweep an arm through the body).
     fn free(
         &mut self,
         name: &'static str,
         targets: &[(Side, Isometry3<f64>)],
     ) -> Result<(), Rejection> {
+        let began = Instant::now();
+        let mut collision = Duration::ZERO;
+        let mut nearest = self.q;
+        for (side, pose) in targets {
+            let q = self.solve(name, *side, pose, &self.q)?;
+            nearest[side.offset()..side.offset() + ARM_DOFS].copy_from_slice(&q);
+        }
+        let plan = self.plan_segment(name, &nearest)?;
+        let check = Instant::now();
+        let first = self.check_segment(name, &plan);
+        collision += check.elapsed();
+        let mut last_hit = match first {
+            Ok(()) => {
+                self.push_plan(name, nearest, plan);
+                self.record(name, began, collision);
+                return Ok(());
+            }
+            Err(rejection) => rejection.message,
+        };
         let mut options: Vec<(Side, Vec<[f64; ARM_DOFS]>)> = Vec::new();
         for (side, pose) in targets {
             let found = self.ctx.kinematics.ik_candidates(
@@ -517,10 +628,6 @@ impl<'a> Builder<'a> {
                 &arm_of(&self.q, *side),
                 FREE_MOVE_CANDIDATES,
             );
-            if found.is_empty() {
-                // Report it as the plain IK would.
-                self.solve(name, *side, pose, &self.q)?;
-            }
             options.push((*side, found));
         }
         let mut combinations: Vec<[f64; ROBOT_DOFS]> = vec![self.q];
@@ -535,32 +642,28 @@ impl<'a> Builder<'a> {
             }
             combinations = next;
         }
-        let mut last_hit = None;
         for target in combinations {
-            let request = PlanRequest {
-                start: KinematicState::at_rest(self.q.to_vec()),
-                target: KinematicState::at_rest(target.to_vec()),
-                limits: self.limits.clone(),
-                control_period: self.ctx.control_period,
-            };
-            let Ok(plan) = planner::plan(&request) else {
+            if target == nearest {
+                continue;
+            }
+            let Ok(plan) = self.plan_segment(name, &target) else {
                 continue;
             };
-            match self.ctx.collision.check_path(
-                self.ctx.kinematics,
-                &self.q,
-                plan.setpoints.iter().map(|s| s.position.as_slice()),
-            ) {
-                Ok(()) => return self.joints(name, target),
-                Err(hit) => last_hit = Some(hit),
+            let check = Instant::now();
+            let result = self.check_segment(name, &plan);
+            collision += check.elapsed();
+            match result {
+                Ok(()) => {
+                    self.push_plan(name, target, plan);
+                    self.record(name, began, collision);
+                    return Ok(());
+                }
+                Err(rejection) => last_hit = rejection.message,
             }
         }
         Err(Rejection::new(
             ErrorCode::Collision,
-            format!(
-                "segment `{name}`: every joint solution collides ({})",
-                last_hit.map_or_else(|| "no plan".to_string(), |h| h.to_string())
-            ),
+            format!("every joint solution collides; last: {last_hit}"),
         ))
     }
 
@@ -571,6 +674,45 @@ impl<'a> Builder<'a> {
         name: &'static str,
         targets: &[(Side, Isometry3<f64>)],
     ) -> Result<(), Rejection> {
+        self.straight_in_steps(name, targets, CARTESIAN_STEP, 0.2)
+    }
+
+    /// A move in free space to `targets`: a straight tool path in pieces of at most
+    /// [`TRANSIT_STEP`] (the hands move away from the body on the way out from home, where a
+    /// joint-space move can swing them down past it), or, when that path is unreachable or
+    /// collides, a joint-space move ([`Builder::free`]).
+    fn transit(
+        &mut self,
+        name: &'static str,
+        targets: &[(Side, Isometry3<f64>)],
+    ) -> Result<(), Rejection> {
+        let (q, setpoints, segments) = (self.q, self.setpoints.len(), self.segments.len());
+        match self.straight_in_steps(name, targets, TRANSIT_STEP, TRANSIT_ANGLE_STEP) {
+            Ok(()) => Ok(()),
+            Err(straight) => {
+                self.q = q;
+                self.setpoints.truncate(setpoints);
+                self.segments.truncate(segments);
+                self.free(name, targets).map_err(|free| {
+                    Rejection::new(
+                        free.code,
+                        format!(
+                            "{}; the straight tool path failed too: {}",
+                            free.message, straight.message
+                        ),
+                    )
+                })
+            }
+        }
+    }
+
+    fn straight_in_steps(
+        &mut self,
+        name: &'static str,
+        targets: &[(Side, Isometry3<f64>)],
+        step: f64,
+        angle_step: f64,
+    ) -> Result<(), Rejection> {
         let starts: Vec<Isometry3<f64>> = targets.iter().map(|(s, _)| self.tool(*s)).collect();
         let longest = targets
             .iter()
@@ -578,11 +720,12 @@ impl<'a> Builder<'a> {
             .map(|((_, to), from)| {
                 let d = (to.translation.vector - from.translation.vector).norm();
                 let a = from.rotation.angle_to(&to.rotation);
-                (d / CARTESIAN_STEP).max(a / 0.2)
+                (d / step).max(a / angle_step)
             })
             .fold(0.0, f64::max);
         let pieces = longest.ceil().max(1.0) as usize;
         for piece in 1..=pieces {
+            let began = Instant::now();
             let f = piece as f64 / pieces as f64;
             let mut target = self.q;
             for ((side, to), from) in targets.iter().zip(&starts) {
@@ -595,7 +738,7 @@ impl<'a> Builder<'a> {
                 let q = self.solve(name, *side, &pose, &self.q)?;
                 target[side.offset()..side.offset() + ARM_DOFS].copy_from_slice(&q);
             }
-            self.joints(name, target)?;
+            self.joints(name, target, began)?;
         }
         Ok(())
     }
@@ -633,7 +776,7 @@ impl<'a> Builder<'a> {
             .iter()
             .map(|(g, _)| (g.side, shifted(&g.pose, up(APPROACH_HEIGHT))))
             .collect();
-        self.free("approach", &above)?;
+        self.transit("approach", &above)?;
         let at: Vec<_> = grasps.iter().map(|(g, _)| (g.side, g.pose)).collect();
         self.straight("descend", &at)?;
         self.waypoints.extend(at.iter().copied());
@@ -681,7 +824,7 @@ pub fn plan_primitive(
     start: &[f64; ROBOT_DOFS],
     request: &PrimitiveRequest,
 ) -> Result<PrimitivePlan, Rejection> {
-    let mut b = Builder::new(ctx, *start);
+    let mut b = Builder::new(ctx, request.name(), *start);
     match request {
         PrimitiveRequest::Grasp { grasp, action } => {
             b.grasp_all(&[(*grasp, *action)])?;
@@ -768,7 +911,7 @@ pub fn plan_primitive(
                 "lift",
                 &[(pick.side, shifted(&pick.pose, up(APPROACH_HEIGHT)))],
             )?;
-            b.free(
+            b.transit(
                 "transfer",
                 &[(pick.side, shifted(place, up(APPROACH_HEIGHT)))],
             )?;
@@ -779,23 +922,6 @@ pub fn plan_primitive(
     }
     let plan = b.finish()?;
     check_limits(&plan.plan)?;
-    ctx.collision
-        .check_path(
-            ctx.kinematics,
-            start,
-            plan.plan.setpoints.iter().map(|s| s.position.as_slice()),
-        )
-        .map_err(|hit| {
-            let segment = plan
-                .segments
-                .iter()
-                .rfind(|s| s.first_setpoint <= hit.setpoint)
-                .map_or("-", |s| s.name);
-            Rejection::new(
-                ErrorCode::Collision,
-                format!("{} during `{}`: {hit}", request.name(), segment),
-            )
-        })?;
     Ok(plan)
 }
 

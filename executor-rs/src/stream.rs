@@ -129,6 +129,9 @@ pub struct StreamReport {
     pub mean_lateness: Duration,
     /// Time spent planning and encoding the stop after a cancel.
     pub stop_planning: Option<Duration>,
+    /// Gripper events of the motion that were published (the first `grippers_sent` of
+    /// [`Motion::gripper`]).
+    pub grippers_sent: usize,
 }
 
 /// Timing and identity parameters of one stream.
@@ -427,6 +430,7 @@ pub fn stream<S: SetpointSink>(
         for event in &motion.gripper[next_event.min(motion.gripper.len())..] {
             sink.publish_gripper(gripper_command(event, index));
         }
+        next_event = motion.gripper.len();
     }
 
     let (duration, final_position) = match sent {
@@ -453,5 +457,6 @@ pub fn stream<S: SetpointSink>(
             Duration::ZERO
         },
         stop_planning,
+        grippers_sent: next_event.min(motion.gripper.len()),
     }
 }

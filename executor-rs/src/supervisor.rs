@@ -12,7 +12,10 @@
 //! - `joint_move` and `home` plan from the commanded state to a target in which the arms that are
 //!   not selected keep their commanded position, so they hold while the others move; start and
 //!   target velocities and accelerations are zero. The speed scale `s` scales the velocity limits
-//!   by `s`, accelerations by `s^2` and jerks by `s^3`. `home` uses the full limits.
+//!   by `s`, accelerations by `s^2` and jerks by `s^3`. `home` uses the full limits. The planned
+//!   path is collision-checked like a primitive's ([`crate::collision`]); a path that collides is
+//!   rejected with `COLLISION` (this includes `home`: from a state whose way home collides, the
+//!   caller must first move the arms apart with joint moves).
 //! - A Cartesian primitive (`pinch_grasp` ... `pick_place`) is expanded and checked completely
 //!   by [`crate::primitives::plan_primitive`] from the commanded state before it is accepted;
 //!   `UNREACHABLE`, `COLLISION`, `OUT_OF_LIMITS` and `PLANNING_FAILED` reject it. Its gripper
@@ -39,6 +42,12 @@ use crate::msgs::{self, ErrorCode};
 use crate::planner::{self, KinematicState, Plan, PlanRequest};
 use crate::primitives::{self, GripperEvent, PlanContext, PrimitiveRequest};
 use crate::validate::{self, MoveRequest, Rejection, Request};
+
+/// Opening between the fingers of an open gripper, metres (2 x 25 mm of finger travel).
+pub const GRIPPER_OPEN_WIDTH: f64 = 0.05;
+
+/// Opening of a caging gripper, metres: a window that lets a 10 mm cable slide but not escape.
+pub const GRIPPER_CAGE_WIDTH: f64 = 0.016;
 
 /// The robot's kinematic and collision models, built once from a URDF and shared.
 #[derive(Debug)]
@@ -189,6 +198,8 @@ impl Outcome {
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     commanded: [f64; ROBOT_DOFS],
+    /// Last gripper action published per arm (left, right); `Open` at start.
+    grippers: [msgs::GripperAction; 2],
     estop: Option<String>,
     active: Option<u64>,
     control_period: f64,
@@ -226,6 +237,7 @@ impl Supervisor {
     pub fn with_model(control_period: f64, model: RobotModel) -> Self {
         Self {
             commanded: robot_home(),
+            grippers: [msgs::GripperAction::Open; 2],
             estop: None,
             active: None,
             control_period,
@@ -326,11 +338,7 @@ impl Supervisor {
             return decision;
         }
         let model = self.model.lock().unwrap_or_else(|p| p.into_inner());
-        let ctx = PlanContext {
-            kinematics: &model.kinematics,
-            collision: &model.collision,
-            control_period: self.control_period,
-        };
+        let ctx = PlanContext::new(&model.kinematics, &model.collision, self.control_period);
         let planned = primitives::plan_primitive(&ctx, &self.commanded, request);
         drop(model);
         let planned = match planned {
@@ -381,6 +389,23 @@ impl Supervisor {
                 )
             }
         };
+        // Like every primitive, the whole path is checked before anything moves.
+        let checked = {
+            let model = self.model.lock().unwrap_or_else(|p| p.into_inner());
+            model.collision.check_path(
+                &self.commanded,
+                plan.setpoints.iter().map(|s| s.position.as_slice()),
+            )
+        };
+        if let Err(hit) = checked {
+            return reject(
+                id,
+                &Rejection::new(
+                    ErrorCode::Collision,
+                    format!("{} along its path: {hit}", request.primitive),
+                ),
+            );
+        }
         if request.primitive == "home" {
             self.estop = None;
         }
@@ -413,9 +438,37 @@ impl Supervisor {
         self.active = None;
     }
 
-    /// The commanded state as an `ltodo_msgs.RobotState` (velocities zero between motions;
-    /// grippers are not driven by this build, so their fields are left unset).
+    /// Records the gripper events a stream published (in order; the last per arm wins).
+    pub fn apply_gripper_events(&mut self, events: &[GripperEvent]) {
+        for e in events {
+            self.grippers[match e.side {
+                crate::kinematics::Side::Left => 0,
+                crate::kinematics::Side::Right => 1,
+            }] = e.action;
+        }
+    }
+
+    /// The last gripper action published to each arm (left, right).
+    pub fn grippers(&self) -> [msgs::GripperAction; 2] {
+        self.grippers
+    }
+
+    /// The commanded state as an `ltodo_msgs.RobotState` (velocities zero between motions).
+    /// The grippers are the commanded ones (the executor does not measure them): after `OPEN`
+    /// the full opening [`GRIPPER_OPEN_WIDTH`], after `CAGE` the cage window
+    /// [`GRIPPER_CAGE_WIDTH`], after `PINCH` 0 (closed on whatever it holds).
     pub fn robot_state(&self, header: msgs::Header) -> msgs::RobotState {
+        let gripper = |action: msgs::GripperAction| {
+            let (opening, grasp) = match action {
+                msgs::GripperAction::Pinch => (0.0, msgs::GraspKindState::Pinch),
+                msgs::GripperAction::Cage => (GRIPPER_CAGE_WIDTH, msgs::GraspKindState::Cage),
+                _ => (GRIPPER_OPEN_WIDTH, msgs::GraspKindState::Open),
+            };
+            Some(msgs::GripperState {
+                opening,
+                grasp: grasp as i32,
+            })
+        };
         let (left, right) = self.commanded.split_at(ARM_DOFS);
         msgs::RobotState {
             header: Some(header),
@@ -431,8 +484,8 @@ impl Supervisor {
             right_velocity: Some(msgs::JointVector {
                 values: vec![0.0; ARM_DOFS],
             }),
-            left_gripper: None,
-            right_gripper: None,
+            left_gripper: gripper(self.grippers[0]),
+            right_gripper: gripper(self.grippers[1]),
             active_command_id: self.active.unwrap_or(0),
         }
     }

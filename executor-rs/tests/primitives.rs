@@ -121,11 +121,7 @@ fn plan(
     primitive: &Primitive,
 ) -> Result<(PrimitiveRequest, PrimitivePlan), executor_rs::validate::Rejection> {
     let request = validate_primitive(primitive).expect("a Cartesian primitive")?;
-    let ctx = PlanContext {
-        kinematics: &model.kinematics,
-        collision: &model.collision,
-        control_period: DT,
-    };
+    let ctx = PlanContext::new(&model.kinematics, &model.collision, DT);
     plan_primitive(&ctx, &robot_home(), &request).map(|p| (request, p))
 }
 

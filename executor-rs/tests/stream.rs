@@ -14,6 +14,14 @@ use prost::Message;
 /// Streams spin-wait; running them one at a time keeps their timing honest on 2 cores.
 static SERIAL: Mutex<()> = Mutex::new(());
 
+/// Takes the serial lock and gives the test thread the node's real-time setup for its loop
+/// thread (`SCHED_FIFO` when permitted; memory locking is left out of the test process).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    let guard = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _ = executor_rs::rt::setup_current_thread(false, executor_rs::rt::FIFO_PRIORITY);
+    guard
+}
+
 const PERIOD: Duration = Duration::from_millis(2);
 
 #[derive(Default)]
@@ -41,12 +49,14 @@ impl Recorder {
     }
 }
 
-/// A left-arm move of `delta` rad on ABB joints 1 and 4, planned at the test period.
+/// A left-arm move of `delta` rad on ABB joint 6 (the flange: the gripper turns about its own
+/// axis) and `0.8 delta` on joint 2 (the upper arm swings up and out), clear of everything,
+/// planned at the test period.
 fn motion(delta: f64) -> Motion {
     let mut supervisor = Supervisor::new(PERIOD.as_secs_f64());
     let mut target = LEFT_HOME;
-    target[0] += delta;
-    target[4] -= delta;
+    target[6] += delta;
+    target[1] += 0.8 * delta;
     let command = msgs::MotionCommand {
         header: None,
         command_id: 77,
@@ -96,7 +106,7 @@ fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let motion = motion(0.2);
     let recorder = Recorder::default();
     let interrupt = Interrupt::default();
@@ -152,7 +162,7 @@ fn interrupt_after(
 
 #[test]
 fn cancel_streams_a_jerk_limited_stop() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
     // (a move too short to cruise is already braking as hard as a stop would).
     let motion = motion(2.5);
@@ -181,7 +191,7 @@ fn cancel_streams_a_jerk_limited_stop() {
         .iter()
         .all(|v| *v == 0.0));
     let target = &motion.plan.last().position;
-    assert!(target[0] - last.left_position.as_ref().unwrap().values[0] > 0.1);
+    assert!(target[6] - last.left_position.as_ref().unwrap().values[6] > 0.1);
     assert!(last.time_from_start < motion.plan.duration - 0.1);
     let limits = scaled_robot_limits(1.0);
     let dt = PERIOD.as_secs_f64();
@@ -206,7 +216,7 @@ fn cancel_streams_a_jerk_limited_stop() {
 
 #[test]
 fn estop_stops_publishing_at_once() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let motion = motion(1.0);
     let recorder = Recorder::default();
     let interrupt = Arc::new(Interrupt::default());
@@ -253,7 +263,7 @@ fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn an_interrupt_raised_before_the_start_is_honoured() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let motion = motion(0.2);
     let recorder = Recorder::default();
     let interrupt = Interrupt::default();
@@ -276,4 +286,129 @@ fn a_shutdown_is_never_cleared() {
     interrupt.request(InterruptKind::Shutdown);
     interrupt.clear();
     assert_eq!(interrupt.get(), InterruptKind::Shutdown);
+}
+
+/// E-stops at several moments of a fast move: from the moment the e-stop is raised, every joint
+/// travels no further than a jerk-limited stop at the full limits would take it from the state
+/// of the setpoint in force then (streaming stops at once, so at most the setpoint already due
+/// goes out).
+#[test]
+fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
+    use executor_rs::planner::{plan_stop, KinematicState};
+    let _serial = serial();
+    let motion = motion(2.0);
+    let limits = scaled_robot_limits(1.0);
+    for fraction in [0.15, 0.35, 0.5, 0.8] {
+        let recorder = Recorder::default();
+        let interrupt = Arc::new(Interrupt::default());
+        let began = Instant::now();
+        let trigger = interrupt_after(
+            &interrupt,
+            InterruptKind::EStop,
+            Duration::from_secs_f64(motion.plan.duration * fraction),
+        );
+        let report = stream(&motion, &recorder, &interrupt, &params());
+        let estop_at = trigger.join().unwrap();
+        assert!(matches!(report.outcome, Outcome::EStopped { .. }));
+        let published = recorder.published.borrow();
+        // The setpoint in force when the e-stop was raised: the last one published before it
+        // (the start state if none was).
+        let before = published.iter().filter(|(t, _)| *t <= estop_at).count();
+        let state = if before == 0 {
+            motion.start.clone()
+        } else {
+            let s = &motion.plan.setpoints[before - 1];
+            KinematicState {
+                position: s.position.clone(),
+                velocity: s.velocity.clone(),
+                acceleration: s.acceleration.clone(),
+            }
+        };
+        let stop = plan_stop(&state, &limits, PERIOD.as_secs_f64()).unwrap();
+        let braking = &stop.last().position;
+        for (j, ((end, at), brake)) in report
+            .final_position
+            .iter()
+            .zip(&state.position)
+            .zip(braking)
+            .enumerate()
+        {
+            let travel = (end - at).abs();
+            let allowed = (brake - at).abs() + 1e-9;
+            assert!(
+                travel <= allowed,
+                "e-stop at {fraction}: joint {j} travelled {travel} rad after the e-stop, a jerk-limited stop needs {allowed}"
+            );
+        }
+        assert!(
+            published.len() <= before + 1,
+            "{} setpoints after the e-stop",
+            published.len() - before
+        );
+        assert!(
+            began.elapsed() < Duration::from_secs_f64(motion.plan.duration),
+            "the stream ran on after the e-stop"
+        );
+    }
+}
+
+/// The stop after a cancel is jerk-limited: velocity changes between setpoints stay within the
+/// acceleration limit and changes of those changes within the jerk limit (both at the full
+/// limits, with the sampling period).
+#[test]
+fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
+    let _serial = serial();
+    let motion = motion(2.5);
+    let recorder = Recorder::default();
+    let interrupt = Arc::new(Interrupt::default());
+    let trigger = interrupt_after(
+        &interrupt,
+        InterruptKind::Cancel,
+        Duration::from_secs_f64(motion.plan.duration * 0.3),
+    );
+    let report = stream(&motion, &recorder, &interrupt, &params());
+    trigger.join().unwrap();
+    assert_eq!(report.outcome, Outcome::Cancelled);
+    let setpoints = recorder.setpoints();
+    let limits = scaled_robot_limits(1.0);
+    let dt = PERIOD.as_secs_f64();
+    let v = |s: &msgs::JointSetpoint, i: usize| s.left_velocity.as_ref().unwrap().values[i];
+    // Velocities from the start at rest, so the first change is checked too.
+    let mut previous_dv = [0.0; 7];
+    let mut previous_v = [0.0; 7];
+    let mut previous_step = 0.0;
+    for (k, s) in setpoints.iter().enumerate() {
+        let step = if k == 0 {
+            s.time_from_start
+        } else {
+            s.time_from_start - setpoints[k - 1].time_from_start
+        };
+        for i in 0..7 {
+            let dv = v(s, i) - previous_v[i];
+            assert!(
+                dv.abs() <= limits.acceleration[i] * step * 1.0001 + 1e-9,
+                "acceleration at {k}"
+            );
+            // Jerk: the change of the velocity change, scaled to full periods.
+            if k > 1 && (step - dt).abs() < 1e-9 && (previous_step - dt).abs() < 1e-9 {
+                assert!(
+                    (dv - previous_dv[i]).abs() <= limits.jerk[i] * dt * dt * 1.0001 + 1e-9,
+                    "jerk at setpoint {k}, joint {i}: {}",
+                    (dv - previous_dv[i]).abs() / (dt * dt)
+                );
+            }
+            previous_dv[i] = dv;
+            previous_v[i] = v(s, i);
+        }
+        previous_step = step;
+    }
+    assert!(setpoints
+        .last()
+        .unwrap()
+        .left_velocity
+        .as_ref()
+        .unwrap()
+        .values
+        .iter()
+        .all(|v| *v == 0.0));
 }

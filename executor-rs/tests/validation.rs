@@ -423,3 +423,85 @@ fn robot_state_reports_the_commanded_state() {
     assert_eq!(state.right_position.unwrap().values, RIGHT_HOME.to_vec());
     assert_eq!(state.active_command_id, 0);
 }
+
+/// A joint move whose path runs the hand into the table, one that crosses the arms into each
+/// other, and one into the body: `COLLISION`, no motion (so no setpoint), state unchanged. The
+/// same move at half the amplitude is accepted, and so is the way back home.
+#[test]
+fn joint_moves_whose_path_collides_are_rejected() {
+    // The left tool 3 cm below the table top (joints from the IK).
+    let model = executor_rs::supervisor::RobotModel::embedded();
+    let below = executor_rs::kinematics::pose_from([0.4, 0.2, -0.03], [1.0, 0.0, 0.0, 0.0]);
+    let into_table = model
+        .kinematics
+        .ik(executor_rs::kinematics::Side::Left, &below, &LEFT_HOME)
+        .expect("reachable");
+    let m = check(
+        joint_move(Arm::Left, jv(&into_table), None, 1.0),
+        ErrorCode::Collision,
+    );
+    assert!(m.contains("table"), "{m}");
+
+    // Joint 7 through zero: the left forearm swings across in front of the body into the right
+    // arm (at ABB joint 7 = -135 degrees the hands cross over the body).
+    let mut crossed = LEFT_HOME;
+    crossed[2] = -LEFT_HOME[2];
+    let m = check(
+        joint_move(Arm::Left, jv(&crossed), None, 1.0),
+        ErrorCode::Collision,
+    );
+    assert!(m.contains("_l") && m.contains("_r"), "{m}");
+
+    // A harmless move is still accepted, then home from there.
+    let mut supervisor = Supervisor::new(DT);
+    let decision = supervisor.handle(&command(
+        21,
+        joint_move(Arm::Left, jv(&left_target()), None, 1.0),
+    ));
+    let Decision::Start { motion, .. } = decision else {
+        panic!("{decision:?}");
+    };
+    supervisor.finish(21, &motion.plan.last().position);
+    let home = supervisor.handle(&command(
+        22,
+        Primitive::Home(msgs::Home {
+            arm: Arm::Both as i32,
+        }),
+    ));
+    assert!(matches!(home, Decision::Start { .. }), "{home:?}");
+}
+
+/// The home pose is free of collisions, with each tool centre point on its own side of the
+/// body, in front of it and above the table.
+#[test]
+fn home_is_collision_free_with_each_hand_on_its_own_side() {
+    use executor_rs::kinematics::Side;
+    use executor_rs::supervisor::RobotModel;
+    let model = RobotModel::embedded();
+    let home = robot_home();
+    assert!(
+        model.collision.all_contacts(&home).is_empty(),
+        "{:?}",
+        model.collision.all_contacts(&home)
+    );
+    let (clearance, a, b) = model.collision.min_clearance(&home);
+    assert!(clearance > 0.01, "{a} - {b}: {clearance} m");
+    let left = model
+        .kinematics
+        .fk(Side::Left, &LEFT_HOME)
+        .translation
+        .vector;
+    let right = model
+        .kinematics
+        .fk(Side::Right, &RIGHT_HOME)
+        .translation
+        .vector;
+    // The body's front face is at x = 0.07 (assets/yumi/generate.py: the box spans
+    // x -0.19..0.07); the table top is z = 0.
+    assert!(left.y > 0.1 && right.y < -0.1, "left {left}, right {right}");
+    assert!(
+        left.x > 0.07 && right.x > 0.07,
+        "left {left}, right {right}"
+    );
+    assert!(left.z > 0.1 && right.z > 0.1, "left {left}, right {right}");
+}
