@@ -222,16 +222,19 @@ def make_input(
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """(C, *x.shape) bilinear samples of ``img`` (C, H, W) at pixel centres ``x``, ``y``; zero
     outside the image (``grid_sample(..., padding_mode="zeros", align_corners=False)``)."""
-    _, h, w = img.shape
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    fx, fy = x - x0, y - y0
-    out = np.zeros((img.shape[0], *x.shape), dtype=np.float64)
+    c, h, w = img.shape
+    x0f, y0f = np.floor(x), np.floor(y)
+    fx, fy = x - x0f, y - y0f
+    x0, y0 = x0f.astype(np.intp), y0f.astype(np.intp)
+    flat = img.reshape(c, -1)
+    out = np.zeros((c, *x.shape), dtype=np.float64)
     for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        yi = y0 + dy
+        oky = (yi >= 0) & (yi < h)
         for dx, wx in ((0, 1.0 - fx), (1, fx)):
-            xi, yi = x0 + dx, y0 + dy
-            ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-            vals = img[:, np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
-            out += vals * (wx * wy * ok)
+            xi = x0 + dx
+            ok = oky & (xi >= 0) & (xi < w)
+            out += flat[:, np.where(ok, yi * w + xi, 0)] * (wx * wy * ok)
     return out
 
 
@@ -244,7 +247,7 @@ class LearnedTracer:
         self.model = model.eval()
         self.cfg = cfg
         self.p = params or LearnedParams()
-        self._uv: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._uv: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def load(cls, path: str | Path, params: LearnedParams | None = None) -> LearnedTracer:
@@ -283,10 +286,8 @@ class LearnedTracer:
         if self._uv is None:
             j = (np.arange(s, dtype=np.float64) - (s - 1) / 2.0) * cfg.crop_scale
             v, u = np.meshgrid(j, j, indexing="ij")
-            g = np.arange(s, dtype=np.float64)
-            yy, xx = np.meshgrid(g, g, indexing="ij")
-            self._uv = (u, v, np.stack([xx.ravel(), yy.ravel()], 1))
-        u, v, pix_c = self._uv
+            self._uv = (u, v)
+        u, v = self._uv
         ca, sa = math.cos(ang), math.sin(ang)
         x = at[0] + ca * u - sa * v
         y = at[1] + sa * u + ca * v
@@ -300,16 +301,21 @@ class LearnedTracer:
             ],
             1,
         )
-        a, b = hc[:-1], hc[1:]
-        ab = b - a
-        t = np.clip(
-            ((pix_c[None] - a[:, None]) * ab[:, None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-6)[:, None],
-            0,
-            1,
-        )
-        dist = np.linalg.norm(pix_c[None] - (a[:, None] + t[..., None] * ab[:, None]), axis=-1)
-        inten = np.linspace(0.5, 1.0, len(hc) - 1)[:, None]
-        trace = (inten * (dist < 1.5)).max(0).reshape(s, s)
+        # Only pixels within 2 px of the history's bounding box can be drawn (1.5 px lines).
+        lo = np.clip(np.floor(hc.min(0) - 2).astype(int), 0, s)
+        hi = np.clip(np.ceil(hc.max(0) + 3).astype(int), 0, s)
+        trace = np.zeros((s, s))
+        if (hi > lo).all():
+            gx, gy = np.meshgrid(np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]))
+            pc = np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float64)
+            a, b = hc[:-1], hc[1:]
+            ab = b - a
+            den = np.maximum((ab * ab).sum(-1), 1e-6)[:, None]
+            t = np.clip(((pc[None] - a[:, None]) * ab[:, None]).sum(-1) / den, 0, 1)
+            dd = pc[None] - (a[:, None] + t[..., None] * ab[:, None])
+            near = dd[..., 0] ** 2 + dd[..., 1] ** 2 < 1.5**2
+            inten = np.linspace(0.5, 1.0, len(hc) - 1)[:, None]
+            trace[gy.ravel(), gx.ravel()] = (inten * near).max(0)
         inp = np.concatenate([img, trace[None]], 0).astype(np.float32)
         return inp, np.stack([x, y], -1)
 
