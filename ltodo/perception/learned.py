@@ -451,6 +451,9 @@ class LearnedTracer:
         s = cfg.crop_px
         c = (s - 1) / 2.0
         grid_y, grid_x = np.mgrid[0:s, 0:s]
+        # A second peak this far (crop px) from the best is another strand: about a cable width,
+        # so that strands side by side count, 2.5 to 4 crop px.
+        sep2 = float(np.clip(0.7 * width / cfg.crop_scale, 2.5, 4.0)) ** 2
         alts: dict[int, tuple[np.ndarray, float]] = {}  # path index -> second-best point there
         backtracks = 0
         fallbacks = 0
@@ -513,7 +516,7 @@ class LearnedTracer:
             q = to_image(k)
             # The best clearly different peak, kept in case this step turns out to start a retrace.
             r0, c0 = divmod(k, s)
-            other = np.where((grid_y - r0) ** 2 + (grid_x - c0) ** 2 > 16, prob, 0.0)
+            other = np.where((grid_y - r0) ** 2 + (grid_x - c0) ** 2 > sep2, prob, 0.0)
             k2 = int(np.argmax(other))
             if other.flat[k2] >= p.stop_prob * (1.0 - p.colour_weight):
                 alts[len(path)] = (to_image(k2), float(other.flat[k2]))
@@ -535,14 +538,16 @@ class LearnedTracer:
                 break
             radius = max(0.6 * width, 4.0)
             if is_retrace(np.asarray(path), radius=radius, window=3 * cfg.step_px, skip=3 * cfg.step_px):
-                # Backtrack: take the second-best peak at the step that started the retrace (or
-                # one of the two before it), at most ``max_backtracks`` times per trace.
+                # Backtrack: take the second-best peak at the step where the retrace began, or
+                # within two steps of it (the wrong turn is often taken on the crossing itself,
+                # a step after the trace first touched its old cable): the strongest of those
+                # second peaks, at most ``max_backtracks`` times per trace.
                 i = retrace_start(np.asarray(path), radius, 3 * cfg.step_px)
-                tries = [j for j in (i, i - 1, i - 2) if j >= first and j in alts]
+                tries = [j for j in range(i - 2, i + 3) if j >= first and j in alts]
                 if backtracks >= p.max_backtracks or not tries:
                     term = Termination.RETRACE
                     break
-                j = tries[0]
+                j = max(tries, key=lambda j: alts[j][1])
                 backtracks += 1
                 alt, pa = alts.pop(j)
                 del path[j:], conf[j:]

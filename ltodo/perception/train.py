@@ -326,7 +326,8 @@ cables. Validation: {metrics["val_images"]} procedural renders with seeds never 
 ## Training
 {metrics["steps"]} steps of batch {st["batch"]}, AdamW lr {st["lr"]} (one-cycle), weight decay
 {st["weight_decay"]}, BCE with label-pixel weight 1 + {st["pos_weight"]}, Gaussian labels sigma {cfg["sigma"]}
-crop px, {int(100 * st["p_hard"])} % of samples near other cable or in tight bends, mirrored / photometric jitter;
+crop px, {int(100 * st["p_hard"])} % of samples near other cable or in tight bends, mirrored /
+photometric jitter;
 seed {st["seed"]}, {st["threads"]} CPU threads, {metrics["train_seconds"]} s of training
 (+ {metrics.get("data_seconds", 0)} s making the data; simulator frames are reused from the
 `--cache` directory when present). Wall times depend on the machine's load.
