@@ -817,6 +817,84 @@ impl<'a> Builder<'a> {
     }
 }
 
+/// The way home when the joint-space path collides: the tools of the arms that move (those whose
+/// `target` joints differ from `start`) follow a straight tool path (pieces of
+/// [`TRANSIT_STEP`]) to their poses at `target`, then one joint-space segment lands on the exact
+/// `target` joints; every segment is collision-checked. At `speed_scale` of the joint limits.
+pub fn plan_home(
+    ctx: &PlanContext<'_>,
+    start: &[f64; ROBOT_DOFS],
+    target: &[f64; ROBOT_DOFS],
+    speed_scale: f64,
+) -> Result<PrimitivePlan, Rejection> {
+    let moving: Vec<Side> = Side::BOTH
+        .into_iter()
+        .filter(|side| {
+            let o = side.offset();
+            start[o..o + ARM_DOFS] != target[o..o + ARM_DOFS]
+        })
+        .collect();
+    let tools_of = |q: &[f64; ROBOT_DOFS]| -> Vec<(Side, Isometry3<f64>)> {
+        moving
+            .iter()
+            .map(|&side| (side, ctx.kinematics.fk(side, &arm_of(q, side))))
+            .collect()
+    };
+    // First: straight tool path from here to the home tool poses, then onto the home joints.
+    let mut b = Builder::new(ctx, "home", *start);
+    b.limits = scaled_robot_limits(speed_scale);
+    let first = b
+        .straight_in_steps(
+            "retrace",
+            &tools_of(target),
+            TRANSIT_STEP,
+            TRANSIT_ANGLE_STEP,
+        )
+        .and_then(|()| b.joints("home", *target, Instant::now()));
+    let b = match first {
+        Ok(()) => b,
+        Err(retrace) => {
+            // Then: the way out from home to here (as an approach goes), travelled backwards.
+            // Its IK starts on the home joints, so it stays on their branch; a joint-space
+            // segment at this end joins it to the current joints, away from the body.
+            let mut out = Builder::new(ctx, "home", *target);
+            out.limits = scaled_robot_limits(speed_scale);
+            out.straight_in_steps("out", &tools_of(start), TRANSIT_STEP, TRANSIT_ANGLE_STEP)
+                .map_err(|e| {
+                    Rejection::new(
+                        e.code,
+                        format!("{}; retracing from here: {}", e.message, retrace.message),
+                    )
+                })?;
+            let mut waypoints: Vec<[f64; ROBOT_DOFS]> = out
+                .segments
+                .iter()
+                .map(|seg| {
+                    let last = &out.setpoints[seg.first_setpoint + seg.setpoints - 1].position;
+                    to_joints(last)
+                })
+                .collect();
+            waypoints.pop(); // the last one is replaced by the current joints
+            let mut b = Builder::new(ctx, "home", *start);
+            b.limits = scaled_robot_limits(speed_scale);
+            for w in waypoints.iter().rev() {
+                b.joints("home", *w, Instant::now())?;
+            }
+            b.joints("home", *target, Instant::now())?;
+            b
+        }
+    };
+    let plan = b.finish()?;
+    check_limits(&plan.plan)?;
+    Ok(plan)
+}
+
+fn to_joints(q: &[f64]) -> [f64; ROBOT_DOFS] {
+    let mut out = [0.0; ROBOT_DOFS];
+    out.copy_from_slice(&q[..ROBOT_DOFS]);
+    out
+}
+
 /// Expands `request` from the robot at rest at `start` (14 joints), then checks limits and
 /// collisions (see the module docs). Nothing is streamed on an error.
 pub fn plan_primitive(

@@ -13,9 +13,11 @@
 //!   not selected keep their commanded position, so they hold while the others move; start and
 //!   target velocities and accelerations are zero. The speed scale `s` scales the velocity limits
 //!   by `s`, accelerations by `s^2` and jerks by `s^3`. `home` uses the full limits. The planned
-//!   path is collision-checked like a primitive's ([`crate::collision`]); a path that collides is
-//!   rejected with `COLLISION` (this includes `home`: from a state whose way home collides, the
-//!   caller must first move the arms apart with joint moves).
+//!   path is collision-checked like a primitive's ([`crate::collision`]); a `joint_move` whose
+//!   path collides is rejected with `COLLISION`. When the joint-space path of `home` collides
+//!   (from a grasp on the table it often swings a hand down past the body), `home` is planned as
+//!   a straight tool path to the home tool poses followed by the joint move onto the exact home
+//!   joints ([`crate::primitives::plan_home`]); only if that collides too is it rejected.
 //! - A Cartesian primitive (`pinch_grasp` ... `pick_place`) is expanded and checked completely
 //!   by [`crate::primitives::plan_primitive`] from the commanded state before it is accepted;
 //!   `UNREACHABLE`, `COLLISION`, `OUT_OF_LIMITS` and `PLANNING_FAILED` reject it. Its gripper
@@ -397,15 +399,40 @@ impl Supervisor {
                 plan.setpoints.iter().map(|s| s.position.as_slice()),
             )
         };
-        if let Err(hit) = checked {
-            return reject(
-                id,
-                &Rejection::new(
-                    ErrorCode::Collision,
-                    format!("{} along its path: {hit}", request.primitive),
-                ),
-            );
-        }
+        let plan = match (checked, request.primitive) {
+            (Ok(()), _) => plan,
+            // The way home from a grasp: a straight joint-space path would often swing a hand
+            // down past the body, so home retraces a straight tool path first.
+            (Err(hit), "home") => {
+                let model = self.model.lock().unwrap_or_else(|p| p.into_inner());
+                let ctx =
+                    PlanContext::new(&model.kinematics, &model.collision, self.control_period);
+                match primitives::plan_home(&ctx, &self.commanded, &target, request.speed_scale) {
+                    Ok(planned) => planned.plan,
+                    Err(rejection) => {
+                        return reject(
+                            id,
+                            &Rejection::new(
+                                rejection.code,
+                                format!(
+                                    "home: the joint-space path collides ({hit}), and so does the way through a straight tool path ({})",
+                                    rejection.message
+                                ),
+                            ),
+                        )
+                    }
+                }
+            }
+            (Err(hit), _) => {
+                return reject(
+                    id,
+                    &Rejection::new(
+                        ErrorCode::Collision,
+                        format!("{} along its path: {hit}", request.primitive),
+                    ),
+                )
+            }
+        };
         if request.primitive == "home" {
             self.estop = None;
         }

@@ -403,3 +403,37 @@ fn a_primitive_is_rejected_while_estopped_or_busy() {
         ErrorCode::Busy as i32
     );
 }
+
+/// After a primitive the robot can always go home: where the joint-space path would swing a
+/// hand past the body, home retraces a straight tool path first. The home plan is collision-free
+/// (it was accepted) and ends exactly at home.
+#[test]
+fn home_is_reachable_after_every_primitive() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for kind in [0, 2, 3, 4, 5, 6] {
+        for _ in 0..3 {
+            let mut supervisor = Supervisor::new(DT);
+            let primitive = random_primitive(&mut rng, kind);
+            let decision = supervisor.handle(&msgs::MotionCommand {
+                header: None,
+                command_id: 1,
+                primitive: Some(primitive),
+            });
+            let Decision::Start { motion, .. } = decision else {
+                continue;
+            };
+            supervisor.finish(1, &motion.plan.last().position);
+            let home = supervisor.handle(&msgs::MotionCommand {
+                header: None,
+                command_id: 2,
+                primitive: Some(Primitive::Home(msgs::Home {
+                    arm: Arm::Both as i32,
+                })),
+            });
+            let Decision::Start { motion, .. } = home else {
+                panic!("kind {kind}: home rejected: {home:?}");
+            };
+            assert_eq!(motion.plan.last().position, robot_home().to_vec());
+        }
+    }
+}
