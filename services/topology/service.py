@@ -158,7 +158,7 @@ def handle(
             return unsupported(
                 topology_pb2.TopologyReply,
                 f"over/under classification of the {len(own) // 2} self-crossings from the image",
-                "no classifier weights: ltodo/topology/classifier.py is not trained yet",
+                "no classifier weights configured (setting `classifier` is empty)",
             )
         source = classifier if classifier is not None else []
         state = analyze_traces(traces, source, image=image)
