@@ -6,8 +6,9 @@
       X --analyze_knots--> X', potential knots, exact verdict --cage_pinch_points--> pinch, cage
 
 :func:`analyze_traces` runs it for one cable of interest; the over/under probabilities come from an
-:class:`OverUnderClassifier` (none is trained yet) or are given directly, so the pipeline is usable
-(and tested) without a model. :func:`analyze_crossings` starts from an already labelled sequence.
+:class:`OverUnderClassifier` (the trained CNN of :mod:`ltodo.topology.classifier`) or are given
+directly, so the pipeline is usable (and tested) without a model. :func:`analyze_crossings` starts
+from an already labelled sequence.
 """
 
 from __future__ import annotations
