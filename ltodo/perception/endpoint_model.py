@@ -532,7 +532,8 @@ box-filtered to 1/4 scale (4 channels: R, G, B, colour distance from the table);
 ({b}/{2 * b}/{3 * b}/{4 * b} channels, dilated convs), additive top-down path to 1/8, two logits per
 8 x 8 image pixels (free ends, plugged ends). {metrics["parameters"]} parameters, {size / 1024:.0f} KiB
 (half precision). Detections: 3 x 3 local maxima above {dp["threshold"]}, non-maximum suppression
-within {dp["nms_radius"]} px, sub-cell centroid refinement; the peak probability is the confidence.
+within {dp["nms_radius"]} px, sub-cell centroid refinement; the peak probability is the confidence
+({"maps averaged with those of the 180-degree rotated image" if dp.get("flip") else "one pass"}).
 
 ## Data
 {metrics["images"]} training images: {json.dumps(metrics.get("sources", {}))}. Simulator frames of the
@@ -559,7 +560,10 @@ Held-out simulator tiers, both detectors side by side: `ltodo bench endpoints` (
 ## Limits
 Trained on rendered and simulated cables only (no real images), cables 7-16 px wide at 1032 x 772.
 Two ends closer than about {dp["nms_radius"]} px give one detection. Ends hidden under other cable are
-rarely found.
+rarely found. False detections come mostly where a strand passes under another cable (at 1/4 scale
+the under-strand looks like it ends there) and at tight hairpin bends of thin cables. Procedural
+renders (with distractors, textures, many crossings) are harder than the simulator's frames: the
+validation figures above are lower than the benchmark's.
 """
     path = out / "MODEL_CARD.md"
     path.write_text(text)

@@ -1,9 +1,10 @@
 """Trace every cable of an image: mask, endpoints (unless starts are given), one trace per start.
 
-Endpoints come from the learned detector (:mod:`ltodo.perception.endpoint_model`) when its weights
-exist, else from the analytic one (:mod:`ltodo.perception.endpoints`); ``endpoints=`` chooses.
-The learned detector's free ends are the starts; its plugged ends are passed to the tracer with
-them, as places where a trace may stop.
+Without given starts, endpoints come from the learned detector (:mod:`ltodo.perception.endpoint_model`)
+when its weights exist, else from the analytic one (:mod:`ltodo.perception.endpoints`); ``endpoints=``
+chooses. The learned detector's free ends are the starts; its plugged ends are passed to the tracer
+with them, as places where a trace may stop. With given starts the analytic endpoints are the
+stopping points, as they always were.
 
 Example::
 
@@ -109,8 +110,10 @@ def trace_image(
     rgb = check_rgb(rgb)
     t = get_tracer(tracer, weights)
     mask = cable_mask(rgb)
-    free, ends = find_endpoints(rgb, mask, endpoints, endpoint_weights)
     given = starts is not None and len(starts) > 0
+    # Given starts keep the analytic endpoints as stopping points, as before; the learned detector
+    # chooses where traces start when none are given (and then where they may stop).
+    free, ends = find_endpoints(rgb, mask, "analytic" if given else endpoints, endpoint_weights)
     if given:
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         for s in starts:
