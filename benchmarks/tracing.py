@@ -32,6 +32,7 @@ import numpy as np
 END_TOL = 25.0
 PATH_TOL = 12.0
 COVER_TOL = 20.0
+START_TOL = 20.0  # unattended: a detected end this close to the free end starts the trace
 TIERS = (
     "loops",
     "overhand",
@@ -122,6 +123,7 @@ def run(
     tiers=TIERS,
     weights: str | None = None,
     ref_steps: int = 10,
+    unattended: bool = True,
 ) -> dict:
     """Trace every cable of ``n`` samples per tier with both tracers; return the figures."""
     import torch
@@ -129,7 +131,7 @@ def run(
     from ltodo.perception.analytic import AnalyticTracer
     from ltodo.perception.learned import LearnedTracer, image_features, reference_net
     from ltodo.perception.mask import cable_mask, colour_distance
-    from ltodo.perception.pipeline import DEFAULT_WEIGHTS
+    from ltodo.perception.pipeline import DEFAULT_WEIGHTS, find_endpoints
     from services.perception.cli import read_dataset
     from services.simulator.cli import dataset
 
@@ -143,6 +145,7 @@ def run(
         if not (d / "index.json").exists():
             dataset(tier, n, seed, d)
         rows = {k: [] for k in tracers}
+        alone: list[bool] = []
         for rgb, truth in read_dataset(d):
             ends = np.array(
                 [c[e] for c in truth["cables"] for e in ("endpoint_a", "endpoint_b")], dtype=float
@@ -166,6 +169,25 @@ def run(
                     if name == "learned":
                         learned_steps.append(len(res.path) - 1)
                         learned_time.append(dt)
+            # Unattended: start from the learned detector's end nearest the free end (within
+            # START_TOL), stop at the detector's ends; no truth goes into the tracer.
+            if unattended:
+                dist = colour_distance(rgb)
+                mask = cable_mask(rgb, dist=dist)
+                free, found = find_endpoints(rgb, mask, "learned")
+                for cable in truth["cables"]:
+                    d = np.linalg.norm(free - np.asarray(cable["endpoint_b"]), axis=1) if len(free) else []
+                    if len(d) == 0 or d.min() > START_TOL:
+                        alone.append(False)
+                        continue
+                    res = tracers["learned"].trace(
+                        rgb,
+                        free[int(np.argmin(d))],
+                        endpoints=found,
+                        mask=mask,
+                        feats=image_features(rgb, dist),
+                    )
+                    alone.append(score(res.path, cable, truth["cables"])["success"])
         out["tiers"][tier] = {
             name: {
                 "traces": len(r),
@@ -182,6 +204,8 @@ def run(
             }
             for name, r in rows.items()
         }
+        if unattended:
+            out["tiers"][tier]["learned"]["unattended_success"] = int(sum(alone))
     # Reference-sized network, same number of steps as the learned traces (mean).
     ref = reference_net()
     x = torch.randn(1, 3, 96, 96)
@@ -219,28 +243,38 @@ def run(
     return out
 
 
+def _unattended(row: dict) -> str:
+    if "unattended_success" not in row:
+        return "-"
+    n = row["unattended_success"]
+    return f"{n}/{row['traces']} ({100 * n / max(row['traces'], 1):.0f} %)"
+
+
 def report(r: dict) -> str:
     """The BENCHMARKS.md section."""
     lines = [
         "### Cable tracing (analytic vs learned)",
         "",
         f"Held-out simulator seeds {r['seed']}..{r['seed'] + r['n'] - 1} per tier, 1032 x 772, "
-        "every cable traced from its free end. "
+        "every cable traced from its free end (the true end, with every true end given as a place to "
+        "stop; *unattended*: from the learned endpoint detector's end nearest it, within "
+        f"{START_TOL:.0f} px, stopping at detected ends only). "
         f"Success: ends within {END_TOL:.0f} px of its own other end (or plug), "
         f"every point within {PATH_TOL:.0f} px of the true centreline, "
         f"nothing skipped (every true point within {COVER_TOL:.0f} px of the trace). "
         "Targets: >= 95 % on unseen and each multi tier; <= 0.3 s per trace; "
         ">= 10x faster than a reference-sized network.",
         "",
-        "| tier | traces | analytic success | learned success | analytic wrong end | learned wrong end "
-        "| analytic mean error (px) | learned mean error (px) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| tier | traces | analytic success | learned success | learned unattended | analytic wrong end "
+        "| learned wrong end | analytic mean error (px) | learned mean error (px) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for tier, v in r["tiers"].items():
         a, lr = v["analytic"], v["learned"]
         lines.append(
             f"| {tier} | {a['traces']} | {a['success']}/{a['traces']} ({100 * a['success_rate']:.0f} %) | "
             f"{lr['success']}/{lr['traces']} ({100 * lr['success_rate']:.0f} %) | "
+            f"{_unattended(lr)} | "
             f"{a['wrong_end']} | {lr['wrong_end']} | "
             f"{a['mean_error_px']:.1f} | {lr['mean_error_px']:.1f} |"
         )
