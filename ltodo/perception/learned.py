@@ -434,7 +434,8 @@ class LearnedTracer:
             if detour < skipped + 3 * ctx.width:
                 continue
             shift = len(sub) - (k + 1)
-            new_alts = {i: v for i, v in salts.items() if i < len(sub)}
+            new_alts = {i: v for i, v in alts.items() if i < j}
+            new_alts.update({i: v for i, v in salts.items() if j <= i < len(sub)})
             new_alts.update({i + shift: v for i, v in alts.items() if i > k})
             return sub + list(path[k + 1 :]), sconf + list(conf[k + 1 :]), new_alts
         return None
@@ -442,9 +443,9 @@ class LearnedTracer:
     def _extend(self, ctx: _Ctx, path: list, conf: list, limit: int, rejoin=None):
         """Step on from ``path`` (in place) until a stop; returns (termination, second-best peaks
         by path index, rejoin index). With ``rejoin`` = (dense earlier trace, its path indices,
-        j), stepping also stops when the new point runs onto that trace (from index ``j - 3`` on) the same
-        way round, after a way round of at least five widths; the index there is returned (else
-        None)."""
+        j), stepping also stops when the new point runs onto that trace (from index ``j - 3`` on)
+        the same way round, after a way round of at least five widths; the index there is returned
+        (else None)."""
         p, cfg = self.p, self.cfg
         mask, match, width, s0, ends, first = ctx.mask, ctx.match, ctx.width, ctx.s0, ctx.ends, ctx.first
         term = Termination.STEP_LIMIT

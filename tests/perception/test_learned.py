@@ -152,3 +152,60 @@ def test_passes_another_cables_end_beside_the_trace(scene):
     ends = np.stack([c.pixels[0], beside, c.pixels[-1]])
     r = LearnedTracer.load(WEIGHTS).trace(scene.rgb, c.pixels[0], endpoints=ends)
     assert np.linalg.norm(r.path[-1] - c.pixels[-1]) < 30, (r.termination, r.path[-1])
+
+
+def _repair_case(detour_pts, rejoin_at):
+    """A straight 20-point trace along y = 50 with one second-best peak at index 8, 10 px off it;
+    ``_extend`` scripted to walk ``detour_pts`` from there and report a rejoin at ``rejoin_at``."""
+    from ltodo.perception.learned import _Ctx
+    from ltodo.perception.mask import ColourMatch
+
+    cfg = TracerConfig()
+    tracer = LearnedTracer(_Blind(), cfg)
+    rgb = np.full((100, 400, 3), 200, np.uint8)
+    path = [np.array([10.0 + 16 * i, 50.0]) for i in range(20)]
+    conf = [0.9] * 20
+    alt = np.array([10.0 + 16 * 8, 60.0])
+    alts = {8: (alt, 0.4), 15: (np.array([250.0, 70.0]), 0.1)}
+    ctx = _Ctx(
+        np.zeros((2, 100, 400), np.float32),
+        np.ones((100, 400), bool),
+        ColourMatch(rgb, None),
+        6.0,
+        path[0],
+        None,
+        2,
+    )
+
+    def scripted(ctx_, sub, sconf, limit, rejoin=None):
+        assert rejoin is not None
+        if rejoin[2] != 8:  # the other second peak (index 15): scripted as a branch that never rejoins
+            return Termination.ENDPOINT, {}, None
+        assert np.allclose(sub[-1], alt)
+        for q in detour_pts:
+            sub.append(np.asarray(q, float))
+            sconf.append(0.5)
+        return Termination.STEP_LIMIT, {len(sub) - 1: (np.array([1.0, 1.0]), 0.3)}, rejoin_at
+
+    tracer._extend = scripted
+    return tracer._repair(ctx, path, conf, alts, 400), path
+
+
+def test_repair_splices_a_rejoining_loop_and_keeps_the_rest():
+    loop = [(150.0, 80.0), (170.0, 95.0), (190.0, 80.0), (186.0, 52.0)]  # round a loop, back at index 11
+    out, path = _repair_case(loop, 11)
+    assert out is not None
+    new, conf, alts = out
+    assert len(new) == 8 + 1 + len(loop) + (20 - 12) and len(conf) == len(new)
+    assert np.allclose(new[8], [138.0, 60.0]) and np.allclose(new[12], [186.0, 52.0])
+    assert np.allclose(new[13], path[12]) and np.allclose(new[-1], path[-1])
+    shift = len(new) - 20
+    assert 15 + shift in alts and np.allclose(alts[15 + shift][0], [250.0, 70.0])  # later peaks shifted
+    assert 12 in alts  # the detour's own second peaks kept
+
+
+def test_repair_refuses_a_shortcut_and_a_branch_that_never_rejoins():
+    shortcut, _ = _repair_case([(154.0, 52.0)], 9)  # rejoins at once: not longer than what it replaces
+    assert shortcut is None
+    away, _ = _repair_case([(150.0, 90.0), (160.0, 99.0)], None)  # another cable: never comes back
+    assert away is None
