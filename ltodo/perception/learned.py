@@ -90,6 +90,7 @@ class LearnedParams:
     init_steps: int = 4
     snap_radius: float = 15.0
     colour_weight: float = 0.7  # heatmap kept on cable of another colour than the start: 1 - this
+    colour_ahead: tuple[float, ...] = (0.6, 1.2)  # also look this far beyond a candidate (x its step)
     max_backtracks: int = 3  # retries with the second-best peak after a detected retrace
     max_fallbacks: int = 8  # analytic steps taken where the network's peak is below stop_prob
     max_repairs: int = 2  # skipped loops put back per trace (0: off)
@@ -470,9 +471,18 @@ class LearnedTracer:
             yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
             prob = prob * mask[yi, xi]
             # Prefer the start's colour where cables of other colours cross or touch this one;
-            # the stop test uses the plain peak (an under-crossing is another colour on top).
+            # the stop test uses the plain peak (an under-crossing is another colour on top). The
+            # colour of a candidate is its own or that of the cable a little further the same way,
+            # whichever matches better: where this cable passes under another, the point on top is
+            # the other's colour but the cable beyond it is this one's.
             pk = float(prob.max())
-            prob = prob * (1.0 - p.colour_weight + p.colour_weight * match[yi, xi])
+            own = match[yi, xi]
+            for ahead in p.colour_ahead:
+                ext = pix + ahead * (pix - arr[-1])
+                xe = np.clip(np.rint(ext[..., 0]).astype(int), 0, mask.shape[1] - 1)
+                ye = np.clip(np.rint(ext[..., 1]).astype(int), 0, mask.shape[0] - 1)
+                own = np.maximum(own, match[ye, xe] * mask[ye, xe])
+            prob = prob * (1.0 - p.colour_weight + p.colour_weight * own)
             k = int(np.argmax(prob))
             if ends is not None and len(path) > first:
                 # At a given endpoint, stop unless the network clearly sees this cable go on, on
