@@ -56,6 +56,71 @@ def lissajous(nx: int, ny: int, nz: int, phase_x: float, phase_y: float, n: int 
     return np.stack([np.cos(nx * t + phase_x), np.cos(ny * t + phase_y), np.cos(nz * t)], axis=1)
 
 
+def plat_knot(conway: tuple[int, ...], samples: int = 24, lift: float = 0.3) -> np.ndarray:
+    """The rational (2-bridge) knot of Conway notation ``conway`` as a closed 4-plat in 3-D.
+
+    Four strands run down the y axis at x = 0, 1, 2, 3; term ``k`` of the notation is ``a_k`` twists
+    of the middle pair (k even) or of the left pair (k odd) with opposite handedness, and caps join
+    the strands in pairs at the top and at the bottom (the plat closure), which for an odd number of
+    terms is a knot. A twist is a half turn: the two strands swap places, one passing ``lift``
+    above the other. Every prime knot of up to 7 crossings is a 2-bridge knot, so this gives each
+    of them from a curve. An even number of terms is first rewritten with the continued-fraction
+    identity ``[..., a] = [..., a - 1, 1]`` (one more crossing: a diagram that is not minimal).
+    """
+    conway = tuple(int(a) for a in conway)
+    if not conway or any(a < 1 for a in conway):
+        raise ValueError(f"Conway notation must be positive integers, got {conway}")
+    if len(conway) % 2 == 0:
+        conway = (*conway[:-1], conway[-1] - 1, 1) if conway[-1] > 1 else (*conway[:-2], conway[-2] + 1)
+    pos = [0.0, 1.0, 2.0, 3.0]  # x of the strand at each place
+    slots = [0, 1, 2, 3]  # strand at place i
+    tracks: list[list[tuple[float, float, float]]] = [[(x, 0.0, 0.0)] for x in pos]
+    y = 0.0
+    u = np.linspace(0.0, 1.0, samples + 1)[1:]
+    for k, a in enumerate(conway):
+        left = k % 2 == 1
+        i = 0 if left else 1
+        sign = 1.0 if k % 2 == 0 else -1.0
+        for _ in range(abs(int(a))):
+            s_a, s_b = slots[i], slots[i + 1]
+            xa, xb = pos[i], pos[i + 1]
+            for t in u:
+                w = 0.5 - 0.5 * np.cos(np.pi * t)
+                h = lift * np.sin(np.pi * t) * sign * np.sign(a)
+                for strand in range(4):
+                    if strand == s_a:
+                        tracks[strand].append((xa + (xb - xa) * w, y + t, h))
+                    elif strand == s_b:
+                        tracks[strand].append((xb + (xa - xb) * w, y + t, -h))
+                    else:
+                        tracks[strand].append((pos[slots.index(strand)], y + t, 0.0))
+            slots[i], slots[i + 1] = s_b, s_a
+            y += 1.0
+    bottom = {slots[i]: i for i in range(4)}  # strand -> place at the bottom
+    top_of = {i: i for i in range(4)}  # strand i starts at place i
+
+    def cap(a: float, b: float, at: float, down: bool) -> list[tuple[float, float, float]]:
+        t = np.linspace(0.0, np.pi, samples)[1:-1]
+        c, r = 0.5 * (a + b), 0.5 * (b - a)
+        return [(c - r * np.cos(v), at + (0.6 * np.sin(v) if down else -0.6 * np.sin(v)), 0.0) for v in t]
+
+    out: list[tuple[float, float, float]] = []
+    strand, going_down = 0, True
+    for _ in range(4):
+        pts = tracks[strand] if going_down else tracks[strand][::-1]
+        out.extend(pts)
+        end = bottom[strand] if going_down else top_of[strand]
+        mate = end ^ 1
+        out.extend(cap(float(end), float(mate), y if going_down else 0.0, going_down))
+        strand = slots[mate] if going_down else mate
+        going_down = not going_down
+        if strand == 0 and going_down:
+            break
+    else:
+        raise ValueError(f"the plat closure of {conway} is a link, not a knot")
+    return np.asarray(out, dtype=float)
+
+
 def rotate(points: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """``points @ rotation.T`` for a 3x3 rotation matrix."""
     return np.asarray(points, dtype=float) @ np.asarray(rotation, dtype=float).T
@@ -219,6 +284,14 @@ def add_fingers(
         if not _segment_distance_ok(pts, c, 3 * half, r, planar=True, closed=closed):
             continue
         lo, hi = c - half, c + half + 1
+        # The ends of the piece rise in place: no other strand may pass over or under any point of
+        # it in plan (the disc round its middle alone left the ends unchecked, and a ramp lifted
+        # through a strand crossing it changed the knot type).
+        rest = np.ones(n, dtype=bool)
+        rest[max(0, lo - 2) : hi + 2] = False
+        gap = np.sqrt(((pts[lo:hi, None, :2] - pts[None, rest, :2]) ** 2).sum(-1)).min()
+        if gap < r:
+            continue
         u = np.linspace(0.0, 1.0, hi - lo)
         lift_profile = np.clip(np.sin(np.pi * u) * 2.0, 0.0, 1.0)  # reaches 1 on the middle part
         plateau = lift_profile >= 1.0

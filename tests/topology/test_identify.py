@@ -16,6 +16,7 @@ from ltodo.topology.curves import (
     figure_eight,
     lissajous,
     open_at_outermost,
+    plat_knot,
     random_rotation,
     rotate,
     rotation_z,
@@ -243,3 +244,51 @@ def test_identify_rejects_open_and_virtual_diagrams():
         identify(virtual)
     with pytest.raises(ValueError, match="expected a closed Diagram"):
         is_knotted("3_1")
+
+
+# Conway notations of the prime knots up to 7 crossings (all are 2-bridge knots).
+CONWAY = {
+    "3_1": (3,),
+    "4_1": (2, 2),
+    "5_1": (5,),
+    "5_2": (3, 2),
+    "6_1": (4, 2),
+    "6_2": (3, 1, 2),
+    "6_3": (2, 1, 1, 2),
+    "7_1": (7,),
+    "7_2": (5, 2),
+    "7_3": (4, 3),
+    "7_4": (3, 1, 3),
+    "7_5": (3, 2, 2),
+    "7_6": (2, 2, 1, 2),
+    "7_7": (2, 1, 1, 1, 2),
+}
+
+
+def test_conway_table_covers_every_prime_knot_up_to_seven_crossings():
+    assert set(CONWAY) == {name for name in DT_CODES if name != "0_1"}
+    assert all(sum(c) == int(name[0]) for name, c in CONWAY.items())
+
+
+@pytest.mark.parametrize("name", list(CONWAY))
+def test_every_prime_knot_up_to_seven_crossings_is_named_in_messy_diagrams(name):
+    """A 3-D 4-plat of the knot seen from random directions, with kinks and fingers added: diagrams
+    with more crossings than the knot needs (nothing a table lookup of the plan could match), and
+    the name must come out right every time."""
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    base = plat_knot(CONWAY[name])
+    most = 0
+    for _ in range(3):
+        curve = rotate(base, random_rotation(rng))
+        curve = add_fingers(add_kinks(curve, 2, rng, 0.15), 2, rng, 1.0)
+        diagram = crossings_from_polyline(curve, closed=True)
+        most = max(most, diagram.n_crossings)
+        assert identify(diagram).name == name
+    assert most > int(name[0])
+
+
+def test_plat_knot_rejects_bad_notation():
+    with pytest.raises(ValueError, match="positive"):
+        plat_knot((3, 0))
+    with pytest.raises(ValueError, match="positive"):
+        plat_knot(())
