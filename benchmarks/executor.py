@@ -1,9 +1,10 @@
 """``ltodo bench executor``: planning time per primitive and setpoint-loop jitter of executor-rs.
 
 Runs ``executor-rs bench`` (Ruckig + IK + collision check per primitive on random reachable
-inputs; the real-time loop into a null sink and into Zenoh) and writes its markdown table to
-BENCHMARKS.md. Targets (issue 6): planning well under one control period per segment; jitter p99
-under 10 % of the period.
+inputs, whole primitive and per segment, on a thread set up like the node's planning thread; the
+real-time loop, set up like the node's, into a null sink and into Zenoh, 60 s each by default) and
+writes its markdown tables to BENCHMARKS.md. Targets (issue 6): planning well under one control
+period per segment; jitter p99 under 10 % of the period.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from services import launcher
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ltodo bench executor", description=__doc__)
     parser.add_argument("--samples", type=int, default=20, help="random inputs per primitive")
-    parser.add_argument("--seconds", type=float, default=30.0, help="length of each jitter run")
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of each jitter run")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     out = subprocess.run(

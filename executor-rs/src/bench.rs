@@ -104,6 +104,19 @@ pub struct JitterResult {
     pub jitter: Summary,
     /// Largest lateness of a publication after its deadline, µs.
     pub max_late_us: f64,
+    /// Intervals off the period by more than 1 ms.
+    pub over_1ms: usize,
+    /// CPU time the hypervisor took from this machine's CPUs during the run (`steal` in
+    /// `/proc/stat`, all CPUs), ms; `None` where that is not available. A guest cannot schedule
+    /// around it: a stolen vCPU stalls even a `SCHED_FIFO` thread.
+    pub steal_ms: Option<f64>,
+}
+
+/// Total steal time of all CPUs so far, ms (Linux `/proc/stat`, in USER_HZ = 100 ticks/s).
+fn steal_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().next()?.split_whitespace().collect::<Vec<_>>();
+    cpu.get(8)?.parse::<f64>().ok().map(|ticks| ticks * 10.0)
 }
 
 /// Everything `bench` measures.
@@ -316,6 +329,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
     period: Duration,
     forward: F,
 ) -> (JitterResult, crate::rt::RtStatus) {
+    let steal_before = steal_ms();
     let (times, report, rt) = std::thread::scope(|scope| {
         std::thread::Builder::new()
             .name(format!("bench-{name}"))
@@ -337,7 +351,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
             .expect("the bench thread does not panic")
     });
     let p = period.as_secs_f64() * 1e6;
-    let jitter = times
+    let jitter: Vec<f64> = times
         .windows(2)
         .map(|w| ((w[1] - w[0]).as_secs_f64() * 1e6 - p).abs())
         .collect();
@@ -345,6 +359,8 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
         JitterResult {
             sink: name.to_string(),
             setpoints: times.len(),
+            over_1ms: jitter.iter().filter(|j| **j > 1000.0).count(),
+            steal_ms: steal_before.zip(steal_ms()).map(|(a, b)| b - a),
             jitter: summary(jitter),
             max_late_us: report.max_lateness.as_secs_f64() * 1e6,
         },
@@ -382,9 +398,9 @@ fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Res
     // The node's hand-off: a bounded queue drained by a publisher thread.
     let (tx, rx) = mpsc::sync_channel::<Vec<u8>>(crate::node::HANDOFF_CAPACITY);
     let drain = std::thread::spawn(move || {
-        for bytes in rx {
+        crate::node::drain_polling(&rx, |bytes| {
             let _ = publisher.put(bytes).wait();
-        }
+        });
         publisher
     });
     let (result, _) = jitter_run("zenoh", motion, period, |bytes| {
@@ -424,15 +440,23 @@ fn markdown(report: &BenchReport) -> String {
     }
     md.push_str(&format!(
         "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}.\n\n\
-         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) |\n|---|---|---|---|---|---|\n",
+         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | CPU steal during the run (ms) |\n|---|---|---|---|---|---|---|---|\n",
         report.seconds,
         report.realtime.summary(),
         report.period_ms
     ));
     for j in &report.jitter {
         md.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
-            j.sink, j.setpoints, j.jitter.p50_us, j.jitter.p99_us, j.jitter.max_us, j.max_late_us
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            j.sink,
+            j.setpoints,
+            j.jitter.p50_us,
+            j.jitter.p99_us,
+            j.jitter.max_us,
+            j.max_late_us,
+            j.over_1ms,
+            j.steal_ms
+                .map_or_else(|| "-".to_string(), |v| format!("{v:.0}"))
         ));
     }
     md

@@ -169,9 +169,27 @@ fn state_bytes(headers: &Headers, supervisor: &Mutex<Supervisor>) -> Vec<u8> {
         .encode_to_vec()
 }
 
+/// How often the publisher thread looks for work while the hand-off queue is empty.
+pub const DRAIN_POLL: Duration = Duration::from_micros(200);
+
+/// Hands every item of `rx` to `f`, in order, until the sender is gone. The receiver never
+/// blocks in `recv`: a blocked receiver makes each `try_send` of the real-time thread take the
+/// channel's waker lock, and a sender that finds that lock held by this (ordinary, preemptible)
+/// thread waits for it, a priority inversion measured at up to 99 ms on a loaded machine. Polling
+/// every [`DRAIN_POLL`] keeps the real-time side lock-free, for at most that much added latency.
+pub fn drain_polling<T>(rx: &Receiver<T>, mut f: impl FnMut(T)) {
+    loop {
+        match rx.try_recv() {
+            Ok(item) => f(item),
+            Err(mpsc::TryRecvError::Empty) => std::thread::sleep(DRAIN_POLL),
+            Err(mpsc::TryRecvError::Disconnected) => return,
+        }
+    }
+}
+
 /// Publishes what the streaming thread hands over, in order, until the streaming thread exits.
 fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
-    for item in rx {
+    drain_polling(&rx, |item| {
         let (what, result) = match item {
             Outgoing::Setpoint(p) => ("JointSetpoint", outputs.setpoint.put(p).wait()),
             Outgoing::Gripper(g) => (
@@ -184,7 +202,7 @@ fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
         if let Err(e) = result {
             tracing::warn!(error = %e, message = what, "could not publish");
         }
-    }
+    });
     outputs
 }
 

@@ -134,3 +134,25 @@ fn a_bad_description_is_an_error_not_a_panic() {
     ));
     assert!(Kinematics::from_urdf_str("not xml").is_err());
 }
+
+/// Home against the published ready pose: `yumipy` (Berkeley AUTOLab's YuMi interface) stores,
+/// for the left arm at `L_HOME_STATE = [0, -130, 30, 0, 40, 0, 135]` (ABB joints 1-6, 7), the
+/// tool pose (0.123, 0.147, 0.124) m, apparently in the body frame (0.1 m above our base) with
+/// its default tool 0.156 m past the flange (ours is 0.137 m). The tool offset behind the stored
+/// pose is not documented, so this is a sanity check at 1 cm: our kinematics put that point
+/// 9 mm from it, where the crossed home (joint 7 at -135 degrees) is 35 cm away. (Its stored
+/// right-arm pose is not the mirror image of the left, so it is not used.)
+#[test]
+fn home_matches_the_published_ready_pose() {
+    let kin = Kinematics::embedded();
+    let check = |q: &[f64; ARM_DOFS]| -> f64 {
+        let tcp = kin.fk(Side::Left, q);
+        let z_axis = tcp.rotation * k::nalgebra::Vector3::z();
+        let tool = tcp.translation.vector + z_axis * (0.156 - 0.137);
+        (tool - k::nalgebra::Vector3::new(0.123, 0.147, 0.124 + 0.1)).norm()
+    };
+    assert!(check(&LEFT_HOME) < 0.01, "{}", check(&LEFT_HOME));
+    let mut crossed = LEFT_HOME;
+    crossed[2] = -crossed[2];
+    assert!(check(&crossed) > 0.2);
+}

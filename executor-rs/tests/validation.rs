@@ -505,3 +505,37 @@ fn home_is_collision_free_with_each_hand_on_its_own_side() {
     );
     assert!(left.z > 0.1 && right.z > 0.1, "left {left}, right {right}");
 }
+
+/// `RobotState` carries the commanded gripper state of each arm: open at start, then whatever
+/// the last published gripper event of a motion said.
+#[test]
+fn robot_state_reports_the_commanded_grippers() {
+    use executor_rs::kinematics::Side;
+    use executor_rs::primitives::GripperEvent;
+    use executor_rs::supervisor::{GRIPPER_CAGE_WIDTH, GRIPPER_OPEN_WIDTH};
+    let mut supervisor = Supervisor::new(DT);
+    let state = supervisor.robot_state(msgs::Header::default());
+    for g in [&state.left_gripper, &state.right_gripper] {
+        let g = g.as_ref().expect("gripper state is reported");
+        assert_eq!(g.grasp, msgs::GraspKindState::Open as i32);
+        assert_eq!(g.opening, GRIPPER_OPEN_WIDTH);
+    }
+    let event = |side, action| GripperEvent {
+        before_setpoint: 0,
+        side,
+        action,
+    };
+    supervisor.apply_gripper_events(&[
+        event(Side::Left, msgs::GripperAction::Open),
+        event(Side::Right, msgs::GripperAction::Open),
+        event(Side::Left, msgs::GripperAction::Cage),
+        event(Side::Right, msgs::GripperAction::Pinch),
+    ]);
+    let state = supervisor.robot_state(msgs::Header::default());
+    let left = state.left_gripper.unwrap();
+    let right = state.right_gripper.unwrap();
+    assert_eq!(left.grasp, msgs::GraspKindState::Cage as i32);
+    assert_eq!(left.opening, GRIPPER_CAGE_WIDTH);
+    assert_eq!(right.grasp, msgs::GraspKindState::Pinch as i32);
+    assert_eq!(right.opening, 0.0);
+}
