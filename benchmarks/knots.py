@@ -22,6 +22,7 @@ of the image given to the tracer as a place to stop, as the tracing benchmark do
 - ``-CC``: no crossing cancellation (``X' = X``); the exact check stays;
 - ``-EX``: no exact check: every potential knot of 7.3.4 is reported, i.e. the paper's own LTODO
   pipeline run on our perception (not in the paper's table; it isolates what the exact check adds);
+- ``-CC-EX``: neither cancellation nor the exact check: the paper's own -CC ablation;
 - ``GT``: the true centreline as the trace and over/under from the true depths (nearer the camera is
   over): an upper bound that isolates the topology code.
 
@@ -84,7 +85,7 @@ from unittest import mock
 import numpy as np
 
 TIERS = ("loops", "overhand", "figure8", "knot_distractors")
-SYSTEMS = ("full", "-LT", "-CC", "-EX", "GT")
+SYSTEMS = ("full", "-LT", "-CC", "-EX", "-CC-EX", "GT")
 MODES = ("A", "B", "C", "D", "E", "F", "G", "H", "X")
 MATCH_TOL = 12.0  # px: a found crossing is a true one
 PATH_TOL = 12.0  # px: a trace point is on the cable (about one cable width)
@@ -432,7 +433,7 @@ def _evaluate(system, st, crossings, analysis, faults, visits_probs=None) -> dic
     found = [(c.id, c.xy) for c in crossings]
     uniq = dict(found)
     matched = match_found(list(uniq.items()), st.self_xy)
-    knots = analysis.candidates if system == "-EX" else analysis.knots
+    knots = analysis.candidates if system.endswith("-EX") else analysis.knots
     first = _first_knot_true(knots, crossings, matched)
     correct, modes = detection_outcome(st.knotted, first, st.core, st.trivial)
     right, n = _label_errors(crossings, st, matched)
@@ -448,6 +449,7 @@ def _evaluate(system, st, crossings, analysis, faults, visits_probs=None) -> dic
         "correct": bool(correct),
         "reported": bool(knots),
         "modes": sorted(modes) if not correct else [],
+        "trace_modes": sorted(trace_modes),
         "verdict": analysis.verdict.knot_type,
         "type_right": analysis.verdict.knot_type == st.knot_type,
         "crossings": len(uniq),
@@ -539,7 +541,10 @@ def run(
                 "-EX": _evaluate("-EX", st, xs, state.analysis, faults),
             }
             with no_cancellation():
-                rows["-CC"] = _evaluate("-CC", st, xs, analyze_knots(xs), faults)
+                uncancelled = analyze_knots(xs)
+            rows["-CC"] = _evaluate("-CC", st, xs, uncancelled, faults)
+            rows["-CC-EX"] = _evaluate("-CC-EX", st, xs, uncancelled, faults)
+            rows["full"]["ms"] = 1000 * sum(dt)
             # per-visit calibration on matched crossings of the full system
             uniq = dict((c.id, c.xy) for c in xs)
             matched = match_found(list(uniq.items()), st.self_xy)
@@ -553,8 +558,9 @@ def run(
                 a_over = abs(ha @ d) >= abs(hb @ d)
                 probs_all += [float(p[a]), float(p[b])]
                 labels_all += [int(a_over), int(not a_over)]
-            lt_state, lt_faults, _, _, lt_term = pipeline("analytic")
+            lt_state, lt_faults, _, lt_dt, lt_term = pipeline("analytic")
             rows["-LT"] = _evaluate("-LT", st, lt_state.crossings, lt_state.analysis, lt_faults)
+            rows["-LT"]["ms"] = 1000 * sum(lt_dt)
             gt_visits = crossings_from_traces([st.own])[0]
             gt_xs = correct_crossings(gt_visits, _gt_probs(gt_visits, st))
             rows["GT"] = _evaluate("GT", st, gt_xs, analyze_knots(gt_xs), None)
@@ -566,7 +572,7 @@ def run(
                     "truth": st.knot_type,
                     **rows[s],
                 }
-                row["termination"] = {"full": term, "-EX": term, "-CC": term, "-LT": lt_term}.get(s)
+                row["termination"] = lt_term if s == "-LT" else None if s == "GT" else term
                 per[s].append(row)
                 out["cases"].append(row)
         summary = {}
@@ -576,6 +582,7 @@ def run(
             summary[s] = {
                 "scenes": len(r),
                 "correct": sum(x["correct"] for x in r),
+                "correct_faulty_trace": sum(x["correct"] and bool(x["trace_modes"]) for x in r),
                 "type_right": sum(x["type_right"] for x in r),
                 "modes": {m: sum(m in x["modes"] for x in fails) for m in MODES},
                 "failing": [x["seed"] for x in fails],
@@ -654,15 +661,16 @@ def report(r: dict) -> str:
         "seeds < 1000), cable of interest traced from its free end. **full**: learned tracer -> "
         "crossings -> classifier + two-visit correction -> R1/R2 cancellation -> 7.3.4 conditions -> "
         "exact invariant check; **-LT**: analytic tracer; **-CC**: no cancellation; **-EX**: no exact "
-        "check (the paper's pipeline on our perception); **GT**: true centreline and true over/under "
-        "(upper bound of the topology code). Correct: an unknotted cable gets no knot; a knotted one "
-        "gets a knot whose first region holds a true knot crossing and no trivial-loop crossing "
-        "(`benchmarks/knots.py`). Paper: appendix Table 9, "
+        "check (the paper's pipeline on our perception); **-CC-EX**: neither (the paper's -CC); **GT**: "
+        "true centreline and true over/under (upper bound of the topology code). Correct: an unknotted "
+        "cable gets no knot; a knotted one gets a knot whose first region holds a true knot crossing and "
+        "no trivial-loop crossing (`benchmarks/knots.py`). Faulty trace: C, F, G or H holds (a right "
+        "answer on a wrong trace). Paper: appendix Table 9, "
         "quoted. Target >= 95 % per tier.",
         "",
-        "| tier | paper tier | scenes | full | -LT | -CC | -EX | GT | exact type right (full) "
-        "| paper LTODO | paper -LT | paper -CC | paper SGTM 2.0 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| tier | paper tier | scenes | full | -LT | -CC | -EX | -CC-EX | GT | exact type right (full) "
+        "| full correct despite a faulty trace | paper LTODO | paper -LT | paper -CC | paper SGTM 2.0 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for tier, v in r["tiers"].items():
         paper = PAPER.get(tier)
@@ -675,7 +683,7 @@ def report(r: dict) -> str:
         lines.append(
             f"| {tier} | {PAPER_TIER.get(tier, '-')} | {v['full']['scenes']} | "
             + " | ".join(cells)
-            + f" | {v['full']['type_right']}/{v['full']['scenes']} | "
+            + f" | {v['full']['type_right']}/{v['full']['scenes']} | {v['full']['correct_faulty_trace']} | "
             + " | ".join(quoted)
             + " |"
         )
