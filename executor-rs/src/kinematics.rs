@@ -6,12 +6,15 @@
 //! link, `gripper_l_tcp` or `gripper_r_tcp`; its 7 movable joints come in the URDF order, which
 //! is the chain order of the messages (ABB joints 1, 2, 7, 3, 4, 5, 6).
 //!
-//! Forward kinematics and the geometric Jacobian are `k`'s. The inverse kinematics is ours:
+//! The `k` tree is the model; for the hot loops (IK iterations, collision sampling) each arm is
+//! also flattened into an [`ArmChain`] (the fixed transforms and axes of its 7 joints), whose
+//! allocation-free FK and geometric Jacobian are tested against `k`'s FK
+//! ([`Kinematics::fk_reference`]) and finite differences. The inverse kinematics is ours:
 //! `k`'s `JacobianIkSolver` clamps into the URDF limits but makes one descent from the current
 //! joints (no restarts, so it fails in the first local minimum next to a limit) and cannot list
 //! alternative solutions for collision-aware choice, so [`Kinematics::ik`] runs a damped
-//! least-squares iteration over `k`'s FK and Jacobian, clamps every step into the joint limits
-//! ([`crate::limits::ARM_LIMITS`], the same figures as the URDF), starts from the caller's seed
+//! least-squares iteration over the flattened FK and Jacobian, clamps every step into the joint
+//! limits ([`crate::limits::ARM_LIMITS`], the same figures as the URDF), starts from the caller's seed
 //! (the current pose, so the nearest solution is preferred) and, when that does not converge,
 //! from a fixed sequence of pseudo-random configurations (deterministic: the same request always
 //! gives the same answer). A target none of them reaches within [`IkParameters`] tolerances is
