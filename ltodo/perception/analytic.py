@@ -212,7 +212,13 @@ class AnalyticTracer:
                 )
                 if cands is not None:  # and not back along the cable just traced
                     recent_pts = np.asarray(path[-20:-1]).reshape(-1, 2)
-                    far = np.sqrt(((cands[0][:, None] - recent_pts[None]) ** 2).sum(-1)).min(1) > 1.5 * width
+                    if len(recent_pts) == 0:  # a given heading at the start: nothing traced behind
+                        far = np.ones(len(cands[0]), dtype=bool)
+                    else:
+                        far = (
+                            np.sqrt(((cands[0][:, None] - recent_pts[None]) ** 2).sum(-1)).min(1)
+                            > 1.5 * width
+                        )
                     cands = (cands[0][far], cands[1][far]) if far.any() else None
             if cands is None:
                 term = (
