@@ -26,24 +26,30 @@ EPISODE_KEY = "ltodo/policy/episode"
 STATUS_KEY = "ltodo/policy/status"
 
 
-def motion_check_commands(seed: int, moves: int) -> list[motion_pb2.MotionCommand]:
-    """Home, ``moves`` random two-arm joint moves, home: the motion-check episode's commands."""
-    rng = np.random.default_rng(seed)
-    both = motion_pb2.ARM_BOTH
-    commands = [motion_pb2.MotionCommand(home=motion_pb2.Home(arm=both))]
-    for left, right in zip(yumi.random_targets(rng, moves), yumi.random_targets(rng, moves), strict=True):
-        commands.append(
-            motion_pb2.MotionCommand(
-                joint_move=motion_pb2.JointMove(
-                    arm=both,
-                    left=motion_pb2.JointVector(values=left.tolist()),
-                    right=motion_pb2.JointVector(values=right.tolist()),
-                    speed_scale=0.5,
-                )
-            )
+REDRAWS = 10  # random targets drawn per move before a move the executor keeps refusing fails the episode
+
+
+def _home() -> motion_pb2.MotionCommand:
+    return motion_pb2.MotionCommand(home=motion_pb2.Home(arm=motion_pb2.ARM_BOTH))
+
+
+def _joint_move(left: np.ndarray, right: np.ndarray) -> motion_pb2.MotionCommand:
+    return motion_pb2.MotionCommand(
+        joint_move=motion_pb2.JointMove(
+            arm=motion_pb2.ARM_BOTH,
+            left=motion_pb2.JointVector(values=left.tolist()),
+            right=motion_pb2.JointVector(values=right.tolist()),
+            speed_scale=0.5,
         )
-    commands.append(motion_pb2.MotionCommand(home=motion_pb2.Home(arm=both)))
-    return commands
+    )
+
+
+def motion_check_moves(rng: np.random.Generator):
+    """An endless stream of random two-arm joint moves (the motion-check episode's exercise)."""
+    while True:
+        (left,) = yumi.random_targets(rng, 1)
+        (right,) = yumi.random_targets(rng, 1)
+        yield _joint_move(left, right)
 
 
 class Policy(Service):
@@ -79,9 +85,19 @@ class Policy(Service):
             )
             return status
         moves = request.max_actions or 3
+        draws = motion_check_moves(np.random.default_rng(request.seed))
         total_setpoints = 0
-        for command in motion_check_commands(request.seed, moves):
-            motion = self.executor.run(command)
+        plan: list[motion_pb2.MotionCommand | None] = [_home(), *([None] * moves), _home()]
+        for planned in plan:
+            # A random target the executor refuses as colliding (an arm through the other, the
+            # table or the body) moved nothing: draw another, as a user exercising the robot would.
+            for _ in range(REDRAWS if planned is None else 1):
+                command = next(draws) if planned is None else planned
+                motion = self.executor.run(command)
+                refused = not motion.ack.accepted and motion.ack.error.code == common_pb2.ERROR_CODE_COLLISION
+                if not (planned is None and refused):
+                    break
+                status.details.add(key="redrawn", value=motion.ack.error.message[:200])
             status.actions += 1
             status.last_action = command.WhichOneof("primitive")
             if (
