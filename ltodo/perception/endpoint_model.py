@@ -40,6 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ltodo.perception.mask import background, check_rgb
+from ltodo.training import Resumable, progress_bar
 
 DOWN = 4  # input scale: 1/4 of the image
 STRIDE = 8  # image pixels per output cell (one stride-2 stage after the input)
@@ -426,14 +427,6 @@ def evaluate(det: EndpointDetector, images: list[EndpointImage], tol: float = 20
     return {"images": len(images), "free_ends": total, "recall": hit / max(total, 1), "false": false}
 
 
-def _bar(done: int, total: int, t0: float, extra: str) -> None:
-    frac = done / max(total, 1)
-    el = time.monotonic() - t0
-    eta = el / max(frac, 1e-9) - el
-    sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {done}/{total} {el:5.0f}s eta {eta:5.0f}s {extra}")
-    sys.stderr.flush()
-
-
 def train(
     images: list[EndpointImage],
     out: str | Path,
@@ -461,14 +454,10 @@ def train(
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.1
     )
-    step, losses, t_prev = 0, [], 0.0
     ckpt = out / "checkpoint.pt"
-    if ckpt.exists():
-        ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        sched.load_state_dict(ck["sched"])
-        step, losses, t_prev = ck["step"], ck["losses"], ck.get("seconds", 0.0)
+    run = Resumable(model, opt, sched)
+    run.load(ckpt)
+    step, losses, t_prev = run.step, run.losses, run.seconds
     t0 = time.monotonic()
     model.train()
     while step < st.steps:
@@ -483,12 +472,10 @@ def train(
         step += 1
         losses.append(float(loss))
         if progress:
-            _bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
+            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
         if step % st.checkpoint_every == 0 or step == st.steps or step == stop_at:
-            state = {"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict()}
-            torch.save(
-                {**state, "step": step, "losses": losses, "seconds": t_prev + time.monotonic() - t0}, ckpt
-            )
+            run.step = step
+            run.save(ckpt, time.monotonic() - t0)
     if progress:
         sys.stderr.write("\n")
     det = EndpointDetector(model, st.config)

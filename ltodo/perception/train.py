@@ -39,6 +39,7 @@ from ltodo.perception.learned import (
     to_crop,
 )
 from ltodo.perception.trace import arc_length, resample
+from ltodo.training import Resumable, progress_bar
 
 
 @dataclass
@@ -213,14 +214,6 @@ def evaluate(model: TinyUNet, pool: _Pool, cfg: TracerConfig, n: int = 512, seed
     }
 
 
-def _bar(done: int, total: int, t0: float, extra: str) -> None:
-    frac = done / max(total, 1)
-    el = time.monotonic() - t0
-    eta = el / max(frac, 1e-9) - el
-    sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {done}/{total} {el:5.0f}s eta {eta:5.0f}s {extra}")
-    sys.stderr.flush()
-
-
 def train(
     images: list[TrainImage],
     out: str | Path,
@@ -245,16 +238,10 @@ def train(
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.1
     )
-    step = 0
     ckpt_path = out / "checkpoint.pt"
-    losses: list[float] = []
-    t_prev = 0.0
-    if ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        sched.load_state_dict(ck["sched"])
-        step, losses, t_prev = ck["step"], ck["losses"], ck.get("seconds", 0.0)
+    run = Resumable(model, opt, sched)
+    run.load(ckpt_path)
+    step, losses, t_prev = run.step, run.losses, run.seconds
     t0 = time.monotonic()
     model.train()
     while step < st.steps:
@@ -268,19 +255,10 @@ def train(
         step += 1
         losses.append(float(loss))
         if progress:
-            _bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
+            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
         if step % st.checkpoint_every == 0 or step == st.steps:
-            torch.save(
-                {
-                    "model": model.state_dict(),
-                    "opt": opt.state_dict(),
-                    "sched": sched.state_dict(),
-                    "step": step,
-                    "losses": losses,
-                    "seconds": t_prev + time.monotonic() - t0,
-                },
-                ckpt_path,
-            )
+            run.step = step
+            run.save(ckpt_path, time.monotonic() - t0)
     if progress:
         sys.stderr.write("\n")
     metrics = {

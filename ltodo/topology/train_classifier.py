@@ -47,6 +47,7 @@ from ltodo.topology.classifier import (
 )
 from ltodo.topology.correction import posterior_over
 from ltodo.topology.trace_crossings import TraceVisit, crossings_from_traces
+from ltodo.training import Resumable, progress_bar
 
 Strand = tuple[int, float]  # (cable, fractional index into that cable's centreline)
 
@@ -345,7 +346,7 @@ def build_crops(
             ks.append(k)
             src += [sc.source] * len(y)
         if progress:
-            _bar(i + 1, len(scenes), t0, f"{sum(len(y) for y in ys)} crops")
+            progress_bar(i + 1, len(scenes), t0, f"{sum(len(y) for y in ys)} crops")
     if progress:
         sys.stderr.write("\n")
     if not xs:
@@ -469,14 +470,6 @@ def _nll(p: np.ndarray, y: np.ndarray) -> float:
     return float(-np.mean(np.log(q))) if len(q) else math.nan
 
 
-def _bar(done: int, total: int, t0: float, extra: str) -> None:
-    frac = done / max(total, 1)
-    el = time.monotonic() - t0
-    eta = el / max(frac, 1e-9) - el
-    sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {done}/{total} {el:5.0f}s eta {eta:5.0f}s {extra}")
-    sys.stderr.flush()
-
-
 def train(
     train_set: CropSet,
     val_set: CropSet,
@@ -510,14 +503,10 @@ def train(
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.15
     )
-    step, losses, t_prev = 0, [], 0.0
     ckpt = out / "checkpoint.pt"
-    if ckpt.exists():
-        ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        sched.load_state_dict(ck["sched"])
-        step, losses, t_prev = ck["step"], ck["losses"], ck.get("seconds", 0.0)
+    run = Resumable(net, opt, sched)
+    run.load(ckpt)
+    step, losses, t_prev = run.step, run.losses, run.seconds
     loss_fn = nn.BCEWithLogitsLoss()
     t0 = time.monotonic()
     net.train()
@@ -534,12 +523,10 @@ def train(
         step += 1
         losses.append(float(loss))
         if progress:
-            _bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
+            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
         if step % st.checkpoint_every == 0 or step == st.steps:
-            state = {"model": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict()}
-            torch.save(
-                {**state, "step": step, "losses": losses, "seconds": t_prev + time.monotonic() - t0}, ckpt
-            )
+            run.step = step
+            run.save(ckpt, time.monotonic() - t0)
             if stop_after is not None and step >= stop_after and step < st.steps:
                 return {"stopped_at": step}
     if progress:
