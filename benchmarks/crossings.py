@@ -26,25 +26,15 @@ and matched; ``spurious`` found crossings with no true one.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 
-TIERS = (
-    "loops",
-    "overhand",
-    "figure8",
-    "two_knots",
-    "knot_distractors",
-    "unseen",
-    "multi2",
-    "multi3",
-    "multi4",
-)
+from benchmarks import held_out
+from benchmarks.held_out import TIERS
+
 MATCH_TOL = 12.0
 PATHS = ("truth", "jittered", "learned")
 
@@ -267,21 +257,10 @@ def report(r: dict, paths=PATHS) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``ltodo bench crossings``: measure, print, write the BENCHMARKS.md section."""
-    from benchmarks.results import write_section
-
-    parser = argparse.ArgumentParser(
-        prog="ltodo bench crossings",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("--n", type=int, default=20, help="samples per tier")
-    parser.add_argument("--seed", type=int, default=1000)
-    parser.add_argument("--cache", default="/tmp/ltodo-bench-tracing")
-    parser.add_argument("--tiers", default=",".join(TIERS))
+    parser = held_out.parser("crossings", __doc__)
     parser.add_argument("--paths", default=",".join(PATHS), help=f"comma-separated subset of {PATHS}")
     parser.add_argument("--weights", default=None, help="classifier weights (default: the shipped ones)")
     parser.add_argument("--tracer-weights", default=None)
-    parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     paths = tuple(p for p in args.paths.split(",") if p)
     bad = [p for p in paths if p not in PATHS]
@@ -291,11 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         args.n, args.seed, args.cache, tuple(args.tiers.split(",")), paths, args.weights, args.tracer_weights
     )
     text = report(r, paths)
-    print(text)
-    print(json.dumps(r, default=str))
-    if not args.no_write:
-        write_section("crossings", text)
-    return 0
+    return held_out.emit("crossings", text, r, args.no_write)
 
 
 if __name__ == "__main__":

@@ -15,25 +15,15 @@ each tier (scenario seeds ``seed .. seed + n - 1``; training used seeds below 10
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks import held_out
+from benchmarks.held_out import TIERS
+
 TOL = 20.0
-TIERS = (
-    "loops",
-    "overhand",
-    "figure8",
-    "two_knots",
-    "knot_distractors",
-    "unseen",
-    "multi2",
-    "multi3",
-    "multi4",
-)
 
 
 def truth_ends(truth: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -156,27 +146,12 @@ def report(r: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``ltodo bench endpoints``: measure, print, write the BENCHMARKS.md section."""
-    from benchmarks.results import write_section
-
-    parser = argparse.ArgumentParser(
-        prog="ltodo bench endpoints",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("--n", type=int, default=20, help="samples per tier")
-    parser.add_argument("--seed", type=int, default=1000)
-    parser.add_argument("--cache", default="/tmp/ltodo-bench-tracing")
-    parser.add_argument("--tiers", default=",".join(TIERS))
+    parser = held_out.parser("endpoints", __doc__)
     parser.add_argument("--weights", default=None)
-    parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     r = run(args.n, args.seed, args.cache, tuple(args.tiers.split(",")), args.weights)
     text = report(r)
-    print(text)
-    print(json.dumps(r))
-    if not args.no_write:
-        write_section("endpoints", text)
-    return 0
+    return held_out.emit("endpoints", text, r, args.no_write)
 
 
 if __name__ == "__main__":
