@@ -38,6 +38,34 @@ class Resumable:
     losses: list[float] = field(default_factory=list)
     seconds: float = 0.0  # training time of earlier sessions of this run
 
+    @classmethod
+    def adamw(
+        cls, model: torch.nn.Module, lr: float, weight_decay: float, steps: int, pct_start: float
+    ) -> Resumable:
+        """AdamW under a one-cycle schedule over ``steps`` steps (every trainer's optimiser)."""
+        opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=lr, total_steps=max(steps, 1), pct_start=pct_start
+        )
+        return cls(model, opt, sched)
+
+    def update(self, loss: torch.Tensor) -> None:
+        """One optimiser and schedule step on ``loss``; counts the step and keeps the loss."""
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        self.sched.step()
+        self.step += 1
+        self.losses.append(float(loss))
+
+    def report(self, total: int, t0: float, show: bool, path: Path, every: int, last: bool = False) -> None:
+        """After a step: the progress line (``show``), and the checkpoint every ``every`` steps, at
+        the end of the run (step ``total``) and when ``last``."""
+        if show:
+            progress_bar(self.step, total, t0, f"loss {sum(self.losses[-50:]) / len(self.losses[-50:]):.4f}")
+        if self.step % every == 0 or self.step == total or last:
+            self.save(path, time.monotonic() - t0)
+
     def load(self, path: Path) -> bool:
         """Resume from ``path`` if it exists; True when it did."""
         if not path.exists():

@@ -40,7 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ltodo.perception.mask import background, check_rgb
-from ltodo.training import Resumable, progress_bar
+from ltodo.training import Resumable
 
 DOWN = 4  # input scale: 1/4 of the image
 STRIDE = 8  # image pixels per output cell (one stride-2 stage after the input)
@@ -450,32 +450,18 @@ def train(
     torch.manual_seed(st.seed)
     pool = _Pool(images)
     model = EndpointNet(4, st.config.base)
-    opt = torch.optim.AdamW(model.parameters(), lr=st.lr, weight_decay=st.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.1
-    )
     ckpt = out / "checkpoint.pt"
-    run = Resumable(model, opt, sched)
+    run = Resumable.adamw(model, st.lr, st.weight_decay, st.steps, pct_start=0.1)
     run.load(ckpt)
-    step, losses, t_prev = run.step, run.losses, run.seconds
+    losses, t_prev = run.losses, run.seconds
     t0 = time.monotonic()
     model.train()
-    while step < st.steps:
-        if stop_at is not None and step >= stop_at:
-            return {"stopped_at": step}
-        x, y = make_batch(pool, st, np.random.default_rng([st.seed, step]))
-        loss = _loss(model(x), y, st.pos_weight)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        step += 1
-        losses.append(float(loss))
-        if progress:
-            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
-        if step % st.checkpoint_every == 0 or step == st.steps or step == stop_at:
-            run.step = step
-            run.save(ckpt, time.monotonic() - t0)
+    while run.step < st.steps:
+        if stop_at is not None and run.step >= stop_at:
+            return {"stopped_at": run.step}
+        x, y = make_batch(pool, st, np.random.default_rng([st.seed, run.step]))
+        run.update(_loss(model(x), y, st.pos_weight))
+        run.report(st.steps, t0, progress, ckpt, st.checkpoint_every, last=run.step == stop_at)
     if progress:
         sys.stderr.write("\n")
     det = EndpointDetector(model, st.config)

@@ -39,7 +39,7 @@ from ltodo.perception.learned import (
     to_crop,
 )
 from ltodo.perception.trace import arc_length, resample
-from ltodo.training import Resumable, progress_bar
+from ltodo.training import Resumable
 
 
 @dataclass
@@ -234,31 +234,17 @@ def train(
     pool = _Pool(images)
     val = _Pool(val_images) if val_images else pool
     model = TinyUNet(3, cfg.base)
-    opt = torch.optim.AdamW(model.parameters(), lr=st.lr, weight_decay=st.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.1
-    )
     ckpt_path = out / "checkpoint.pt"
-    run = Resumable(model, opt, sched)
+    run = Resumable.adamw(model, st.lr, st.weight_decay, st.steps, pct_start=0.1)
     run.load(ckpt_path)
-    step, losses, t_prev = run.step, run.losses, run.seconds
+    losses, t_prev = run.losses, run.seconds
     t0 = time.monotonic()
     model.train()
-    while step < st.steps:
-        rng = np.random.default_rng([st.seed, step])  # per-step stream: resuming changes nothing
+    while run.step < st.steps:
+        rng = np.random.default_rng([st.seed, run.step])  # per-step stream: resuming changes nothing
         x, y = make_batch(pool, cfg, st.batch, rng, st.p_hard)
-        loss = _loss(model(x), y, st.pos_weight)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        step += 1
-        losses.append(float(loss))
-        if progress:
-            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
-        if step % st.checkpoint_every == 0 or step == st.steps:
-            run.step = step
-            run.save(ckpt_path, time.monotonic() - t0)
+        run.update(_loss(model(x), y, st.pos_weight))
+        run.report(st.steps, t0, progress, ckpt_path, st.checkpoint_every)
     if progress:
         sys.stderr.write("\n")
     metrics = {

@@ -499,36 +499,23 @@ def train(
     torch.set_num_threads(st.threads)
     torch.manual_seed(st.seed)
     net = OverUnderNet(st.width, st.crop.channels)
-    opt = torch.optim.AdamW(net.parameters(), lr=st.lr, weight_decay=st.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=st.lr, total_steps=max(st.steps, 1), pct_start=0.15
-    )
     ckpt = out / "checkpoint.pt"
-    run = Resumable(net, opt, sched)
+    run = Resumable.adamw(net, st.lr, st.weight_decay, st.steps, pct_start=0.15)
     run.load(ckpt)
-    step, losses, t_prev = run.step, run.losses, run.seconds
+    losses, t_prev = run.losses, run.seconds
     loss_fn = nn.BCEWithLogitsLoss()
     t0 = time.monotonic()
     net.train()
-    while step < st.steps:
-        rng = np.random.default_rng([st.seed, 1, step])
+    while run.step < st.steps:
+        rng = np.random.default_rng([st.seed, 1, run.step])
         idx = rng.integers(0, len(train_set), st.batch)
         xb = augment(torch.from_numpy(train_set.x[idx].astype(np.float32)), rng, st.crop.colour)
         yb = torch.from_numpy(train_set.y[idx].astype(np.float32))
-        loss = loss_fn(net(xb), yb)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        step += 1
-        losses.append(float(loss))
-        if progress:
-            progress_bar(step, st.steps, t0, f"loss {np.mean(losses[-50:]):.4f}")
-        if step % st.checkpoint_every == 0 or step == st.steps:
-            run.step = step
-            run.save(ckpt, time.monotonic() - t0)
-            if stop_after is not None and step >= stop_after and step < st.steps:
-                return {"stopped_at": step}
+        run.update(loss_fn(net(xb), yb))
+        run.report(st.steps, t0, progress, ckpt, st.checkpoint_every)
+        saved = run.step % st.checkpoint_every == 0
+        if saved and stop_after is not None and run.step >= stop_after and run.step < st.steps:
+            return {"stopped_at": run.step}
     if progress:
         sys.stderr.write("\n")
     train_seconds = t_prev + time.monotonic() - t0
