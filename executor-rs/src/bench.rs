@@ -32,6 +32,10 @@ pub struct BenchArgs {
     /// Control period, milliseconds.
     #[arg(long, default_value_t = 4.0)]
     pub period_ms: f64,
+    /// Microseconds before each deadline the loop spins instead of sleeping (the node's
+    /// `--spin-margin-us`).
+    #[arg(long, default_value_t = 1000.0)]
+    pub spin_margin_us: f64,
     /// Also measure the loop publishing into Zenoh (a peer session on loopback, no router
     /// needed; with --connect, a client of that router).
     #[arg(long)]
@@ -124,6 +128,8 @@ fn steal_ms() -> Option<f64> {
 pub struct BenchReport {
     /// Control period, ms.
     pub period_ms: f64,
+    /// The loop's spin margin, us.
+    pub spin_margin_us: f64,
     /// Length of each jitter run, s.
     pub seconds: f64,
     /// Per primitive.
@@ -327,6 +333,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
     name: &str,
     motion: &Motion,
     period: Duration,
+    spin_margin: Duration,
     forward: F,
 ) -> (JitterResult, crate::rt::RtStatus) {
     let steal_before = steal_ms();
@@ -342,6 +349,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
                 let params = StreamParams {
                     period,
                     stop_limits: scaled_robot_limits(1.0),
+                    spin_margin,
                 };
                 let report = stream(motion, &sink, &Interrupt::default(), &params);
                 (sink.times.into_inner(), report, rt)
@@ -368,7 +376,12 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
     )
 }
 
-fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Result<JitterResult> {
+fn zenoh_run(
+    args: &BenchArgs,
+    motion: &Motion,
+    period: Duration,
+    spin_margin: Duration,
+) -> anyhow::Result<JitterResult> {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
         c.insert_json5(k, v)
@@ -398,12 +411,13 @@ fn zenoh_run(args: &BenchArgs, motion: &Motion, period: Duration) -> anyhow::Res
     // The node's hand-off: a bounded queue drained by a publisher thread.
     let (tx, rx) = mpsc::sync_channel::<Vec<u8>>(crate::node::HANDOFF_CAPACITY);
     let drain = std::thread::spawn(move || {
-        crate::node::drain_polling(&rx, |bytes| {
+        crate::node::drain(&rx, |bytes| {
             let _ = publisher.put(bytes).wait();
         });
         publisher
     });
-    let (result, _) = jitter_run("zenoh", motion, period, |bytes| {
+    let tx = crate::node::Handoff::new(tx, drain.thread().clone());
+    let (result, _) = jitter_run("zenoh", motion, period, spin_margin, |bytes| {
         let _ = tx.try_send(bytes);
     });
     drop(tx);
@@ -439,10 +453,11 @@ fn markdown(report: &BenchReport) -> String {
         ));
     }
     md.push_str(&format!(
-        "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}.\n\n\
+        "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}; spins the last {:.0} us before each deadline.\n\n\
          | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | CPU steal during the run (ms) |\n|---|---|---|---|---|---|---|---|\n",
         report.seconds,
         report.realtime.summary(),
+        report.spin_margin_us,
         report.period_ms
     ));
     for j in &report.jitter {
@@ -467,9 +482,14 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     if !(args.period_ms.is_finite()
         && args.period_ms >= 0.5
         && args.seconds.is_finite()
-        && args.seconds > 0.0)
+        && args.seconds > 0.0
+        && args.spin_margin_us.is_finite()
+        && args.spin_margin_us >= 0.0
+        && args.spin_margin_us < args.period_ms * 1e3)
     {
-        eprintln!("executor-rs bench: --period-ms must be >= 0.5 and --seconds > 0");
+        eprintln!(
+            "executor-rs bench: --period-ms must be >= 0.5, --seconds > 0 and --spin-margin-us in [0, period)"
+        );
         return ExitCode::from(crate::cli::EXIT_BAD_INPUT);
     }
     let dt = args.period_ms / 1e3;
@@ -486,10 +506,11 @@ pub fn main(args: &BenchArgs) -> ExitCode {
             .expect("the planning thread does not panic")
     });
     let motion = hold_motion(args.seconds, dt);
-    let (null, realtime) = jitter_run("null", &motion, period, |_| {});
+    let spin_margin = Duration::from_secs_f64(args.spin_margin_us / 1e6);
+    let (null, realtime) = jitter_run("null", &motion, period, spin_margin, |_| {});
     let mut jitter = vec![null];
     if args.zenoh {
-        match zenoh_run(args, &motion, period) {
+        match zenoh_run(args, &motion, period, spin_margin) {
             Ok(result) => jitter.push(result),
             Err(e) => {
                 eprintln!("executor-rs bench: {e:#}");
@@ -499,6 +520,7 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     }
     let report = BenchReport {
         period_ms: args.period_ms,
+        spin_margin_us: args.spin_margin_us,
         seconds: args.seconds,
         planning,
         jitter,

@@ -64,6 +64,10 @@ pub struct RunArgs {
     /// Control period in milliseconds (one setpoint per period).
     #[arg(long)]
     pub control_period_ms: Option<f64>,
+    /// Microseconds before each deadline the setpoint loop spins instead of sleeping
+    /// (default 1000; 0 sleeps all the way).
+    #[arg(long)]
+    pub spin_margin_us: Option<f64>,
     /// Instance name used in the status and liveliness keys.
     #[arg(long)]
     pub instance: Option<String>,
@@ -100,6 +104,7 @@ fn run(args: RunArgs) -> ExitCode {
     let overrides = Overrides {
         connect: args.connect,
         control_period_ms: args.control_period_ms,
+        spin_margin_us: args.spin_margin_us,
         instance: args.instance,
         registry: args.registry,
         urdf: args.urdf,
@@ -117,6 +122,7 @@ fn run(args: RunArgs) -> ExitCode {
     tracing::info!(
         connect = ?config.connect,
         control_period_ms = config.control_period_ms,
+        spin_margin_us = config.spin_margin_us,
         instance = %config.instance,
         registry = %config
             .registry

@@ -5,6 +5,7 @@
 //! |---|---|---|---|
 //! | Zenoh endpoints to connect to | `tcp/127.0.0.1:7447` | `LTODO_CONNECT` (comma-separated) | `--connect` (repeatable or comma-separated) |
 //! | control period, milliseconds | 4 (YuMi EGM rate, 250 Hz) | `LTODO_CONTROL_PERIOD_MS` | `--control-period-ms` |
+//! | spin margin, microseconds: the setpoint loop spins this long before each deadline instead of sleeping | 1000, or a quarter of a shorter period | `LTODO_SPIN_MARGIN_US` | `--spin-margin-us` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
 //! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |
@@ -56,6 +57,9 @@ pub struct NodeConfig {
     pub connect: Vec<String>,
     /// Control period, milliseconds: one setpoint is published per period.
     pub control_period_ms: f64,
+    /// Microseconds before each deadline that the setpoint loop spins instead of sleeping
+    /// (absorbs late wake-ups; costs that share of one core). Below the control period.
+    pub spin_margin_us: f64,
     /// Unique name of this process on the bus (in the status and liveliness keys).
     pub instance: String,
     /// Registry file to check against; `None` means the copy embedded at build time.
@@ -74,6 +78,7 @@ impl Default for NodeConfig {
         Self {
             connect: vec![DEFAULT_CONNECT.to_string()],
             control_period_ms: DEFAULT_CONTROL_PERIOD_MS,
+            spin_margin_us: crate::stream::SPIN_MARGIN.as_secs_f64() * 1e6,
             instance: format!("executor-{}", std::process::id()),
             registry: None,
             urdf: None,
@@ -90,6 +95,8 @@ pub struct Overrides {
     pub connect: Vec<String>,
     /// `--control-period-ms`.
     pub control_period_ms: Option<f64>,
+    /// `--spin-margin-us`.
+    pub spin_margin_us: Option<f64>,
     /// `--instance`.
     pub instance: Option<String>,
     /// `--registry`.
@@ -153,6 +160,14 @@ impl NodeConfig {
             })?;
             config.check_period("LTODO_CONTROL_PERIOD_MS")?;
         }
+        if let Some(value) = env("LTODO_SPIN_MARGIN_US") {
+            config.spin_margin_us = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_SPIN_MARGIN_US",
+                    format!("`{value}` is not a number of microseconds"),
+                )
+            })?;
+        }
         if let Some(value) = env("LTODO_INSTANCE") {
             config.instance = value;
             config.check_instance("LTODO_INSTANCE")?;
@@ -191,6 +206,18 @@ impl NodeConfig {
             config.control_period_ms = value;
             config.check_period("--control-period-ms")?;
         }
+        if let Some(value) = overrides.spin_margin_us {
+            config.spin_margin_us = value;
+        }
+        // The margin is checked against the period it ends up with, wherever either came from;
+        // not given, it is the default or a quarter of a shorter period.
+        if overrides.spin_margin_us.is_some() {
+            config.check_margin("--spin-margin-us")?;
+        } else if env("LTODO_SPIN_MARGIN_US").is_some() {
+            config.check_margin("LTODO_SPIN_MARGIN_US")?;
+        } else {
+            config.spin_margin_us = config.spin_margin_us.min(config.control_period_ms * 250.0);
+        }
         if let Some(value) = &overrides.instance {
             config.instance = value.clone();
             config.check_instance("--instance")?;
@@ -217,6 +244,18 @@ impl NodeConfig {
             return Err(error(
                 source,
                 format!("control period {ms} ms is outside [{MIN_CONTROL_PERIOD_MS}, {MAX_CONTROL_PERIOD_MS}] ms"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_margin(&self, source: &str) -> Result<(), ConfigError> {
+        let us = self.spin_margin_us;
+        let period_us = self.control_period_ms * 1000.0;
+        if !us.is_finite() || us < 0.0 || us >= period_us {
+            return Err(error(
+                source,
+                format!("spin margin {us} us must be at least 0 and below the control period ({period_us} us)"),
             ));
         }
         Ok(())
@@ -254,6 +293,11 @@ impl NodeConfig {
     /// The control period.
     pub fn control_period(&self) -> Duration {
         Duration::from_secs_f64(self.control_period_ms / 1000.0)
+    }
+
+    /// The setpoint loop's spin margin.
+    pub fn spin_margin(&self) -> Duration {
+        Duration::from_secs_f64(self.spin_margin_us / 1e6)
     }
 }
 
@@ -332,5 +376,42 @@ mod tests {
                 .source_name,
             "--instance"
         );
+    }
+
+    #[test]
+    fn spin_margin_is_checked_against_the_period() {
+        let config = NodeConfig::resolve(env(&[]), &Overrides::default()).unwrap();
+        assert_eq!(config.spin_margin(), crate::stream::SPIN_MARGIN);
+        let config = NodeConfig::resolve(
+            env(&[("LTODO_SPIN_MARGIN_US", "250")]),
+            &Overrides::default(),
+        )
+        .unwrap();
+        assert_eq!(config.spin_margin(), Duration::from_micros(250));
+        let err = NodeConfig::resolve(
+            env(&[("LTODO_SPIN_MARGIN_US", "-1")]),
+            &Overrides::default(),
+        )
+        .unwrap_err();
+        assert_eq!(err.source_name, "LTODO_SPIN_MARGIN_US");
+        // A margin that fits 4 ms but not the 0.5 ms period given with it is refused.
+        let flags = Overrides {
+            control_period_ms: Some(0.5),
+            spin_margin_us: Some(600.0),
+            ..Overrides::default()
+        };
+        let err = NodeConfig::resolve(env(&[]), &flags).unwrap_err();
+        assert_eq!(err.source_name, "--spin-margin-us");
+        assert!(
+            err.message.contains("below the control period"),
+            "{}",
+            err.message
+        );
+        let err = NodeConfig::resolve(
+            env(&[("LTODO_SPIN_MARGIN_US", "nan")]),
+            &Overrides::default(),
+        )
+        .unwrap_err();
+        assert_eq!(err.source_name, "LTODO_SPIN_MARGIN_US");
     }
 }

@@ -122,7 +122,7 @@ enum Outgoing {
 /// The real-time side of the hand-off: `try_send` into a bounded, pre-allocated queue, so the
 /// loop neither blocks nor allocates; a full queue drops the setpoint and counts it.
 struct HandoffSink<'a> {
-    tx: &'a SyncSender<Outgoing>,
+    tx: &'a Handoff<Outgoing>,
     dropped: std::cell::Cell<u32>,
     dropped_gripper: std::cell::Cell<u32>,
 }
@@ -135,14 +135,14 @@ impl SetpointSink for HandoffSink<'_> {
     }
 
     fn publish(&self, payload: ZBytes) {
-        if self.tx.try_send(Outgoing::Setpoint(payload)).is_err() {
+        if !self.tx.try_send(Outgoing::Setpoint(payload)) {
             self.dropped.set(self.dropped.get() + 1);
         }
     }
 
     fn publish_gripper(&self, command: msgs::GripperCommand) {
         // Same queue as the setpoints, so the order is kept; the publisher thread encodes it.
-        if self.tx.try_send(Outgoing::Gripper(command)).is_err() {
+        if !self.tx.try_send(Outgoing::Gripper(command)) {
             self.dropped_gripper.set(self.dropped_gripper.get() + 1);
         }
     }
@@ -169,19 +169,63 @@ fn state_bytes(headers: &Headers, supervisor: &Mutex<Supervisor>) -> Vec<u8> {
         .encode_to_vec()
 }
 
-/// How often the publisher thread looks for work while the hand-off queue is empty.
-pub const DRAIN_POLL: Duration = Duration::from_micros(200);
+/// Longest the publisher thread sleeps with an empty hand-off queue before looking again (a
+/// safety net: every hand-off wakes it at once, see [`Handoff`]).
+pub const DRAIN_IDLE: Duration = Duration::from_millis(10);
 
-/// Hands every item of `rx` to `f`, in order, until the sender is gone. The receiver never
-/// blocks in `recv`: a blocked receiver makes each `try_send` of the real-time thread take the
-/// channel's waker lock, and a sender that finds that lock held by this (ordinary, preemptible)
-/// thread waits for it, a priority inversion measured at up to 99 ms on a loaded machine. Polling
-/// every [`DRAIN_POLL`] keeps the real-time side lock-free, for at most that much added latency.
-pub fn drain_polling<T>(rx: &Receiver<T>, mut f: impl FnMut(T)) {
+/// The sending side of the hand-off to the publisher thread: a bounded, pre-allocated queue and a
+/// wake-up of the thread that drains it ([`drain`]).
+///
+/// Why not a blocking `recv` on the publisher side: a blocked receiver makes each `try_send` of
+/// the real-time thread take the channel's waker lock, and a sender that finds that lock held by
+/// the (ordinary, preemptible) publisher thread waits for it, a priority inversion measured at up
+/// to 99 ms on a loaded machine. Why not polling: waking every few hundred microseconds costs
+/// thousands of wake-ups a second, and on a virtual machine each one of a halted vCPU is time the
+/// host can take (measured as CPU steal, seconds per minute on a busy host). Instead the
+/// publisher parks, and the sender unparks it after each item: `Thread::unpark` is an atomic swap
+/// and, only when the publisher sleeps, one futex wake; no lock, no allocation.
+pub struct Handoff<T> {
+    tx: SyncSender<T>,
+    publisher: std::thread::Thread,
+}
+
+impl<T> Handoff<T> {
+    /// The hand-off into `tx`, whose receiver `publisher` drains.
+    pub fn new(tx: SyncSender<T>, publisher: std::thread::Thread) -> Self {
+        Self { tx, publisher }
+    }
+
+    /// Queues `item` without blocking and wakes the publisher; `false` when the queue is full
+    /// (or the publisher is gone) and `item` was dropped. Safe in the real-time loop.
+    pub fn try_send(&self, item: T) -> bool {
+        let ok = self.tx.try_send(item).is_ok();
+        self.publisher.unpark();
+        ok
+    }
+
+    /// Queues `item`, waiting for room; `false` when the publisher is gone. Not for the loop.
+    pub fn send(&self, item: T) -> bool {
+        let ok = self.tx.send(item).is_ok();
+        self.publisher.unpark();
+        ok
+    }
+}
+
+impl<T> Drop for Handoff<T> {
+    fn drop(&mut self) {
+        // The queue closes right after this; the publisher notices within DRAIN_IDLE at worst.
+        self.publisher.unpark();
+    }
+}
+
+/// Hands every item of `rx` to `f`, in order, until the sender is gone; parks while the queue
+/// is empty (woken by [`Handoff`], or after [`DRAIN_IDLE`]). Run on the thread the hand-off's
+/// `publisher` names.
+pub fn drain<T>(rx: &Receiver<T>, mut f: impl FnMut(T)) {
     loop {
         match rx.try_recv() {
             Ok(item) => f(item),
-            Err(mpsc::TryRecvError::Empty) => std::thread::sleep(DRAIN_POLL),
+            Err(mpsc::TryRecvError::Empty) => std::thread::park_timeout(DRAIN_IDLE),
             Err(mpsc::TryRecvError::Disconnected) => return,
         }
     }
@@ -189,7 +233,7 @@ pub fn drain_polling<T>(rx: &Receiver<T>, mut f: impl FnMut(T)) {
 
 /// Publishes what the streaming thread hands over, in order, until the streaming thread exits.
 fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
-    drain_polling(&rx, |item| {
+    drain(&rx, |item| {
         let (what, result) = match item {
             Outgoing::Setpoint(p) => ("JointSetpoint", outputs.setpoint.put(p).wait()),
             Outgoing::Gripper(g) => (
@@ -208,10 +252,11 @@ fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
 
 fn streaming_thread(
     jobs: Receiver<Motion>,
-    tx: SyncSender<Outgoing>,
+    tx: Handoff<Outgoing>,
     supervisor: Arc<Mutex<Supervisor>>,
     interrupt: Arc<Interrupt>,
     period: Duration,
+    spin_margin: Duration,
     realtime: Arc<std::sync::OnceLock<String>>,
 ) {
     let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
@@ -227,6 +272,7 @@ fn streaming_thread(
     let params = StreamParams {
         period,
         stop_limits: scaled_robot_limits(1.0),
+        spin_margin,
     };
     let headers = Headers::default();
     let _ = tx.send(Outgoing::State(state_bytes(&headers, &supervisor)));
@@ -426,6 +472,7 @@ pub fn run(
     tracing::info!(zid = %session.zid(), "zenoh session open");
 
     let period = config.control_period();
+    let spin_margin = config.spin_margin();
     let supervisor = Arc::new(Mutex::new(Supervisor::with_model(
         period.as_secs_f64(),
         model,
@@ -474,6 +521,7 @@ pub fn run(
         .name("publisher".into())
         .spawn(move || publisher_thread(out_rx, outputs))
         .context("cannot start the publisher thread")?;
+    let out_tx = Handoff::new(out_tx, publisher.thread().clone());
     let (job_tx, job_rx) = mpsc::channel::<Motion>();
     let realtime = Arc::new(std::sync::OnceLock::new());
     let streamer = {
@@ -483,7 +531,15 @@ pub fn run(
         std::thread::Builder::new()
             .name("setpoint-stream".into())
             .spawn(move || {
-                streaming_thread(job_rx, out_tx, supervisor, interrupt, period, realtime)
+                streaming_thread(
+                    job_rx,
+                    out_tx,
+                    supervisor,
+                    interrupt,
+                    period,
+                    spin_margin,
+                    realtime,
+                )
             })
             .context("cannot start the streaming thread")?
     };
@@ -601,4 +657,47 @@ pub fn run(
         "executor stopped"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn handoff_delivers_everything_in_order_and_ends_the_drain_when_dropped() {
+        let (tx, rx) = mpsc::sync_channel::<u32>(4);
+        let drain_thread = std::thread::spawn(move || {
+            let mut got = Vec::new();
+            drain(&rx, |item| got.push(item));
+            got
+        });
+        let handoff = Handoff::new(tx, drain_thread.thread().clone());
+        let mut dropped = 0;
+        for i in 0..1000 {
+            if !handoff.try_send(i) {
+                dropped += 1;
+                // Outside the loop a full queue is waited on instead.
+                assert!(handoff.send(i));
+            }
+        }
+        drop(handoff);
+        let got = drain_thread.join().unwrap();
+        assert_eq!(
+            got,
+            (0..1000).collect::<Vec<_>>(),
+            "{dropped} waited for room"
+        );
+    }
+
+    #[test]
+    fn try_send_reports_a_full_queue_without_blocking() {
+        let (tx, rx) = mpsc::sync_channel::<u32>(2);
+        // No drain running: the queue fills and further items are refused, not waited for.
+        let handoff = Handoff::new(tx, std::thread::current());
+        assert!(handoff.try_send(1));
+        assert!(handoff.try_send(2));
+        assert!(!handoff.try_send(3));
+        drop(rx);
+        assert!(!handoff.send(4), "a gone publisher is reported");
+    }
 }

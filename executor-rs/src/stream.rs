@@ -6,8 +6,8 @@
 //! Timing: every setpoint is encoded (and turned into the sink's payload type) **before** the
 //! loop starts, so the loop itself only waits and publishes. Setpoint `k` (index `k`, 0-based)
 //! is published at the absolute deadline `start + k * period`: the thread sleeps until
-//! [`SPIN_MARGIN`] before the deadline, then spins, so sleep overshoot does not accumulate and the
-//! jitter stays in the microseconds. `stamp_ns` of each setpoint is its scheduled publication time
+//! [`StreamParams::spin_margin`] (default [`SPIN_MARGIN`]) before the deadline, then spins, so
+//! sleep overshoot does not accumulate and the jitter stays in the microseconds. `stamp_ns` of each setpoint is its scheduled publication time
 //! (Unix nanoseconds).
 //!
 //! Gripper commands ([`Motion::gripper`]) are published through the same sink right before the
@@ -35,10 +35,12 @@ use crate::msgs::ErrorCode;
 use crate::planner::{self, KinematicLimits, KinematicState, Plan, Setpoint};
 use crate::supervisor::{Motion, Outcome};
 
-/// The loop sleeps until this long before a deadline, then spins. Large enough to absorb the
-/// usual Linux sleep overshoot (tens to a few hundred microseconds on a loaded 2-core machine),
-/// small enough to cost under a tenth of a core at 4 ms.
-pub const SPIN_MARGIN: Duration = Duration::from_micros(300);
+/// Default of [`StreamParams::spin_margin`]: the loop sleeps until this long before a deadline,
+/// then spins. A sleeping thread's wake-up can be late by more than the usual tens of
+/// microseconds (on a virtual machine, a halted vCPU waits for the host to run it again, up to a
+/// millisecond under load); spinning the last millisecond absorbs that, at a quarter of one core
+/// at the default 4 ms period. Lower it (`--spin-margin-us`) on a machine with reliable wake-ups.
+pub const SPIN_MARGIN: Duration = Duration::from_micros(1000);
 
 /// Longest single sleep while waiting, so an e-stop is noticed within about a millisecond even
 /// between setpoints of a slow control period.
@@ -141,6 +143,8 @@ pub struct StreamParams {
     pub period: Duration,
     /// Limits for a cancel's stop (normally the full robot limits: stop as fast as allowed).
     pub stop_limits: KinematicLimits,
+    /// How long before each deadline the loop stops sleeping and spins (see [`SPIN_MARGIN`]).
+    pub spin_margin: Duration,
 }
 
 fn unix_ns(time: SystemTime) -> u64 {
@@ -253,7 +257,7 @@ pub fn gripper_message(
 }
 
 /// Waits until `deadline`; returns how late it woke, or `None` on an e-stop or shutdown.
-fn wait_until(deadline: Instant, interrupt: &Interrupt) -> Option<Duration> {
+fn wait_until(deadline: Instant, margin: Duration, interrupt: &Interrupt) -> Option<Duration> {
     loop {
         if interrupt.hard() {
             return None;
@@ -263,8 +267,8 @@ fn wait_until(deadline: Instant, interrupt: &Interrupt) -> Option<Duration> {
             return Some(now - deadline);
         }
         let remaining = deadline - now;
-        if remaining > SPIN_MARGIN {
-            std::thread::sleep((remaining - SPIN_MARGIN).min(MAX_SLEEP));
+        if remaining > margin {
+            std::thread::sleep((remaining - margin).min(MAX_SLEEP));
         } else {
             std::hint::spin_loop();
         }
@@ -365,7 +369,7 @@ pub fn stream<S: SetpointSink>(
             };
         };
         let deadline = start + period * index;
-        let Some(lateness) = wait_until(deadline, interrupt) else {
+        let Some(lateness) = wait_until(deadline, params.spin_margin, interrupt) else {
             break hard_outcome(interrupt);
         };
         if stop_plan.is_none() {

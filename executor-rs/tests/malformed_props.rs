@@ -6,29 +6,14 @@ use executor_rs::supervisor::{Decision, Supervisor};
 use executor_rs::validate;
 use proptest::prelude::*;
 
+mod common;
+
 fn supervisor() -> Supervisor {
     Supervisor::new(0.004)
 }
 
 fn valid_grasp() -> msgs::PinchGrasp {
-    msgs::PinchGrasp {
-        target: Some(msgs::GraspTarget {
-            arm: Arm::Left as i32,
-            pose: Some(msgs::Pose {
-                position: Some(msgs::Vector3 {
-                    x: 0.4,
-                    y: 0.2,
-                    z: 0.02,
-                }),
-                orientation: Some(msgs::Quaternion {
-                    x: 1.0,
-                    y: 0.0,
-                    z: 0.0,
-                    w: 0.0,
-                }),
-            }),
-        }),
-    }
+    common::pinch_grasp_left()
 }
 
 fn command(primitive: Primitive) -> msgs::MotionCommand {

@@ -7,10 +7,11 @@ use std::time::{Duration, Instant};
 
 use executor_rs::limits::scaled_robot_limits;
 use executor_rs::msgs::{self, motion_command::Primitive, Arm, GripperAction};
-use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink, StreamParams};
-use executor_rs::supervisor::{Decision, Motion, Outcome, Supervisor};
-use k::nalgebra::{UnitQuaternion, Vector3};
+use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink};
+use executor_rs::supervisor::{Motion, Outcome, Supervisor};
 use prost::Message;
+
+mod common;
 
 /// Streams spin-wait; running them one at a time keeps their timing honest on 2 cores.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -47,41 +48,12 @@ impl SetpointSink for Recorder {
 }
 
 fn pinch_grasp() -> Motion {
-    let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI).coords;
     let mut supervisor = Supervisor::new(PERIOD.as_secs_f64());
-    let decision = supervisor.handle(&msgs::MotionCommand {
+    common::started(supervisor.handle(&msgs::MotionCommand {
         header: None,
         command_id: 9,
-        primitive: Some(Primitive::PinchGrasp(msgs::PinchGrasp {
-            target: Some(msgs::GraspTarget {
-                arm: Arm::Left as i32,
-                pose: Some(msgs::Pose {
-                    position: Some(msgs::Vector3 {
-                        x: 0.4,
-                        y: 0.2,
-                        z: 0.02,
-                    }),
-                    orientation: Some(msgs::Quaternion {
-                        x: q.x,
-                        y: q.y,
-                        z: q.z,
-                        w: q.w,
-                    }),
-                }),
-            }),
-        })),
-    });
-    match decision {
-        Decision::Start { motion, .. } => motion,
-        other => panic!("{other:?}"),
-    }
-}
-
-fn params() -> StreamParams {
-    StreamParams {
-        period: PERIOD,
-        stop_limits: scaled_robot_limits(1.0),
-    }
+        primitive: Some(Primitive::PinchGrasp(common::pinch_grasp_left())),
+    }))
 }
 
 #[test]
@@ -89,7 +61,12 @@ fn gripper_commands_come_in_stream_order_before_their_setpoint() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let motion = pinch_grasp();
     let sink = Recorder::default();
-    let report = stream(&motion, &sink, &Interrupt::default(), &params());
+    let report = stream(
+        &motion,
+        &sink,
+        &Interrupt::default(),
+        &common::params(PERIOD),
+    );
     assert_eq!(report.outcome, Outcome::Succeeded);
     let items = sink.items.borrow();
     let mut grippers = Vec::new();
@@ -139,7 +116,7 @@ fn interrupted(
             interrupt.request(kind);
         })
     };
-    let report = stream(&motion, &sink, &interrupt, &params());
+    let report = stream(&motion, &sink, &interrupt, &common::params(PERIOD));
     handle.join().unwrap();
     let at = raised.lock().unwrap().expect("raised");
     (motion, sink.items.into_inner(), report.outcome, at)

@@ -7,9 +7,11 @@ use std::time::{Duration, Instant};
 
 use executor_rs::limits::{scaled_robot_limits, LEFT_HOME};
 use executor_rs::msgs::{self, motion_command::Primitive, Arm};
-use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink, StreamParams};
-use executor_rs::supervisor::{Decision, Motion, Outcome, Supervisor};
+use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink};
+use executor_rs::supervisor::{Motion, Outcome, Supervisor};
 use prost::Message;
+
+mod common;
 
 /// Streams spin-wait; running them one at a time keeps their timing honest on 2 cores.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -69,17 +71,7 @@ fn motion(delta: f64) -> Motion {
             speed_scale: 1.0,
         })),
     };
-    match supervisor.handle(&command) {
-        Decision::Start { motion, .. } => motion,
-        other => panic!("{other:?}"),
-    }
-}
-
-fn params() -> StreamParams {
-    StreamParams {
-        period: PERIOD,
-        stop_limits: scaled_robot_limits(1.0),
-    }
+    common::started(supervisor.handle(&command))
 }
 
 fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
@@ -110,7 +102,7 @@ fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
     let motion = motion(0.2);
     let recorder = Recorder::default();
     let interrupt = Interrupt::default();
-    let report = stream(&motion, &recorder, &interrupt, &params());
+    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
     assert_eq!(report.outcome, Outcome::Succeeded);
     let setpoints = recorder.setpoints();
     assert_eq!(setpoints.len(), motion.plan.setpoints.len());
@@ -173,7 +165,7 @@ fn cancel_streams_a_jerk_limited_stop() {
         InterruptKind::Cancel,
         Duration::from_secs_f64(motion.plan.duration * 0.4),
     );
-    let report = stream(&motion, &recorder, &interrupt, &params());
+    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
     trigger.join().unwrap();
     assert_eq!(report.outcome, Outcome::Cancelled);
     let setpoints = recorder.setpoints();
@@ -225,7 +217,7 @@ fn estop_stops_publishing_at_once() {
         InterruptKind::EStop,
         Duration::from_secs_f64(motion.plan.duration * 0.4),
     );
-    let report = stream(&motion, &recorder, &interrupt, &params());
+    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
     let estop_at = trigger.join().unwrap();
     assert!(
         matches!(report.outcome, Outcome::EStopped { .. }),
@@ -270,7 +262,7 @@ fn an_interrupt_raised_before_the_start_is_honoured() {
     interrupt.request(InterruptKind::EStop);
     interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
     assert_eq!(interrupt.get(), InterruptKind::EStop);
-    let report = stream(&motion, &recorder, &interrupt, &params());
+    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
     assert!(matches!(report.outcome, Outcome::EStopped { .. }));
     assert_eq!(report.setpoints_sent, 0);
     assert_eq!(report.final_position, motion.start.position);
@@ -307,7 +299,7 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
             InterruptKind::EStop,
             Duration::from_secs_f64(motion.plan.duration * fraction),
         );
-        let report = stream(&motion, &recorder, &interrupt, &params());
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
         let estop_at = trigger.join().unwrap();
         assert!(matches!(report.outcome, Outcome::EStopped { .. }));
         let published = recorder.published.borrow();
@@ -366,7 +358,7 @@ fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
         InterruptKind::Cancel,
         Duration::from_secs_f64(motion.plan.duration * 0.3),
     );
-    let report = stream(&motion, &recorder, &interrupt, &params());
+    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
     trigger.join().unwrap();
     assert_eq!(report.outcome, Outcome::Cancelled);
     let setpoints = recorder.setpoints();
