@@ -27,7 +27,11 @@ STEP_LIMIT. The appendix's failure modes, and what each step does about them:
   cable going on (a trace passes other cables' ends and plugs);
 - *skipping a loop*: after the trace, second-best peaks on cable it never covered are followed
   until they rejoin the trace the same way round after a longer way; that loop is spliced in
-  (:meth:`LearnedTracer._repair`);
+  (:meth:`LearnedTracer._repair`); the analytic first steps keep second peaks too, and where the
+  free end lies on a strand of its own colour, the other ways out of the start are tried the same
+  way (such a detour must come back past the start);
+- *an end of another cable on the trace's line*: a given end with no cable of the start's colour
+  around it is another cable's and never stops the trace;
 - *stopping short* (a bend the network has not learned): where the peak is below ``stop_prob`` but
   the mask plainly goes on, one analytic step is taken instead (at most ``max_fallbacks``);
 - *leaving the image*: EDGE.
@@ -389,18 +393,105 @@ class LearnedTracer:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
         path = list(resample(init.path, cfg.step_px))
         match = match.along(init.path, mask)
+        # The width at the tip is too wide where the tip lies on another strand (the mask there
+        # is both): take the median along the first steps instead.
+        width = float(np.clip(np.median([cable_width(mask, q) for q in path[1:]]), 4.0, 30.0))
         ends = None if endpoints is None else np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
-        ctx = _Ctx(fnp, mask, match, width, s0, ends, len(path))
+        foreign = None if ends is None else self._foreign_ends(mask, match, ends)
+        ctx = _Ctx(fnp, mask, match, width, s0, ends, len(path), foreign)
         conf = [1.0] * len(path)
         term, alts, _ = self._extend(ctx, path, conf, limit)
+        alts = {**self._init_alts(ctx, path), **alts}
+        extra = self._start_candidates(ctx, path)
         for _ in range(p.max_repairs):
-            repaired = self._repair(ctx, path, conf, alts, limit)
+            repaired = self._repair(ctx, path, conf, alts, limit, extra)
             if repaired is None:
                 break
             path, conf, alts = repaired
+            extra = []
         return TraceResult(np.asarray(path), np.asarray(conf), term, self.name)
 
-    def _repair(self, ctx: _Ctx, path: list, conf: list, alts: dict, limit: int):
+    @staticmethod
+    def _foreign_ends(mask: np.ndarray, match: ColourMatch, ends: np.ndarray) -> np.ndarray:
+        """Which given ends are plainly another cable's: cable pixels around the end (+-2 px),
+        none of them the start's colour. Such an end never stops the trace (it ends another
+        cable lying across or against this one); an end off every cable counts as this one's."""
+        h, w = mask.shape
+        out = np.zeros(len(ends), dtype=bool)
+        for i, (x, y) in enumerate(np.rint(ends).astype(int)):
+            xa, xb, ya, yb = max(0, x - 2), min(w, x + 3), max(0, y - 2), min(h, y + 3)
+            if xa >= xb or ya >= yb or not mask[ya:yb, xa:xb].any():
+                continue
+            gy, gx = np.mgrid[ya:yb, xa:xb]
+            out[i] = float((match[gy, gx] * mask[ya:yb, xa:xb]).max()) < 0.3
+        return out
+
+    def _init_alts(self, ctx: _Ctx, path: list) -> dict:
+        """Second-best peaks along the analytic first steps (which keep none), so that a loop
+        skipped right after the start can be put back like any other (:meth:`_repair`)."""
+        cfg, p = self.cfg, self.p
+        s = cfg.crop_px
+        c = (s - 1) / 2.0
+        sep2 = float(np.clip(0.7 * ctx.width / cfg.crop_scale, 2.5, 4.0)) ** 2
+        grid_y, grid_x = np.mgrid[0:s, 0:s]
+        alts = {}
+        for i in range(1, min(ctx.first, len(path)) - 1):
+            arr = np.asarray(path[: i + 1])
+            prob, _, _, _, _, ang = self._heat(ctx, arr)
+            # The step taken, in crop pixels: mask out around it, keep the best of the rest.
+            dq = (path[i + 1] - arr[-1]) / cfg.crop_scale
+            ca, sa = math.cos(ang), math.sin(ang)
+            u, v = ca * dq[0] + sa * dq[1] + c, -sa * dq[0] + ca * dq[1] + c
+            other = np.where((grid_y - v) ** 2 + (grid_x - u) ** 2 > sep2, prob, 0.0)
+            k2 = int(np.argmax(other))
+            if other.flat[k2] >= p.stop_prob * (1.0 - p.colour_weight):
+                alts[i + 1] = (self._to_image(prob, k2, arr[-1], ang), float(other.flat[k2]))
+        return alts
+
+    def _start_candidates(self, ctx: _Ctx, path: list) -> list:
+        """Other ways out of the start than the one taken, as repair candidates at index 1.
+
+        Where the free end lies on a strand of its own cable (or of one of the same colour), the
+        first step may set off along that strand and leave out the cable between the tip and
+        where it passes under it. The cable of the start's colour around the start, on a ring one
+        step out, shows every way out; those the trace does not cover are tried, the least
+        opposite to the step taken first (the strand the tip lies on leaves both ways, one of
+        them straight back)."""
+        cfg, mask = self.cfg, ctx.mask
+        r = cfg.step_px
+        ang = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+        ring = ctx.s0[None] + r * np.stack([np.cos(ang), np.sin(ang)], 1)
+        h, w = mask.shape
+        xi = np.clip(np.rint(ring[:, 0]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(ring[:, 1]).astype(int), 0, h - 1)
+        inside = (ring[:, 0] >= 0) & (ring[:, 0] < w) & (ring[:, 1] >= 0) & (ring[:, 1] < h)
+        on = inside & (mask[yi, xi] > 0) & (ctx.match[yi, xi] > 0.5)
+        if on.all() or not on.any():
+            return []
+        # Arcs of consecutive "on" samples, starting the scan at an "off" one.
+        k0 = int(np.argmin(on))
+        arcs, cur = [], []
+        for k in range(k0, k0 + len(ang)):
+            if on[k % len(ang)]:
+                cur.append(k)
+            elif cur:
+                arcs.append(cur)
+                cur = []
+        if cur:
+            arcs.append(cur)
+        first = np.asarray(path[1]) - ctx.s0
+        first = first / (np.linalg.norm(first) + 1e-9)
+        dense = resample(np.asarray(path), 2.0)
+        out = []
+        for arc in arcs:
+            a = ring[arc[len(arc) // 2] % len(ang)]
+            if np.sqrt(((dense - a) ** 2).sum(1)).min() < ctx.width:
+                continue  # the way the trace went
+            u = (a - ctx.s0) / r
+            out.append((0.75 + 0.25 * float(u @ first), 1, a))
+        return out
+
+    def _repair(self, ctx: _Ctx, path: list, conf: list, alts: dict, limit: int, extra=()):
         """Put back a loop the trace skipped, or None when there is none to put back.
 
         The "skips a loop" failure: where the cable touches itself side by side, the trace steps
@@ -413,22 +504,26 @@ class LearnedTracer:
         dense = resample(arr, 2.0)
         idx = np.interp(arc_length(dense), arc_length(arr), np.arange(len(arr)))
         cands = []
-        for j, (a, pa) in alts.items():
-            if j < ctx.first or j >= len(path) - 1:
+        # A way out of the start must come back past the start itself (within the first steps):
+        # the tip lies on that strand. Rejoining further on is a neighbour of the same colour.
+        items = [(j, a, pa, None) for j, (a, pa) in alts.items()]
+        items += [(j, a, pa, ctx.first) for pa, j, a in extra]
+        for j, a, pa, kmax in items:
+            if j < 1 or j >= len(path) - 1:
                 continue
             ai = np.clip(np.rint(a).astype(int), 0, [ctx.mask.shape[1] - 1, ctx.mask.shape[0] - 1])
             if float(ctx.match[ai[1], ai[0]]) < 0.5:
                 continue
             if np.sqrt(((dense - a) ** 2).sum(1)).min() < 0.45 * ctx.width:
                 continue  # on cable the trace covers (the same strand, or the other of a crossing)
-            cands.append((pa, j, a))
-        for pa, j, a in sorted(cands, key=lambda t: -t[0])[: p.repair_tries]:
+            cands.append((pa, j, a, kmax))
+        for pa, j, a, kmax in sorted(cands, key=lambda t: -t[0])[: p.repair_tries]:
             sub, sconf = list(path[:j]) + [a], list(conf[:j]) + [pa * 0.5]
             budget = min(p.repair_steps, limit - len(sub))
             if budget <= 0:
                 continue
             _, salts, k = self._extend(ctx, sub, sconf, len(sub) + budget, rejoin=(dense, idx, j))
-            if k is None:
+            if k is None or (kmax is not None and k > kmax):
                 continue
             skipped = float(arc_length(arr[j - 1 : k + 1])[-1]) if k >= j else 0.0
             detour = float(arc_length(np.asarray(sub[j - 1 :]))[-1])
@@ -441,6 +536,52 @@ class LearnedTracer:
             return sub + list(path[k + 1 :]), sconf + list(conf[k + 1 :]), new_alts
         return None
 
+    def _heat(self, ctx: _Ctx, arr: np.ndarray):
+        """The network's view one step on from the end of ``arr`` (at least two points).
+
+        Returns the heatmap kept to cable pixels and weighted to the start's colour, its plain
+        peak before the colour weighting (the stop tests use that: an under-crossing is another
+        colour on top), the image pixel under each crop pixel with its rounded coordinates, and
+        the heading angle the crop was rotated by."""
+        p, cfg, mask, match = self.p, self.cfg, ctx.mask, ctx.match
+        hist = resample(arr, cfg.step_px)[-cfg.history :]
+        if len(hist) < cfg.history:
+            hist = np.concatenate([np.repeat(hist[:1], cfg.history - len(hist), 0), hist])
+        d = arr[-1] - arr[-2]
+        ang = math.atan2(d[1], d[0])
+        prob, pix = self._step(ctx.fnp, arr[-1], ang, hist)
+        xi = np.clip(np.rint(pix[..., 0]).astype(int), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
+        prob = prob * mask[yi, xi]
+        # Prefer the start's colour where cables of other colours cross or touch this one. The
+        # colour of a candidate is its own or that of the cable a little further the same way,
+        # whichever matches better: where this cable passes under another, the point on top is
+        # the other's colour but the cable beyond it is this one's.
+        pk = float(prob.max())
+        own = match[yi, xi]
+        for ahead in p.colour_ahead:
+            ext = pix + ahead * (pix - arr[-1])
+            xe = np.clip(np.rint(ext[..., 0]).astype(int), 0, mask.shape[1] - 1)
+            ye = np.clip(np.rint(ext[..., 1]).astype(int), 0, mask.shape[0] - 1)
+            own = np.maximum(own, match[ye, xe] * mask[ye, xe])
+        prob = prob * (1.0 - p.colour_weight + p.colour_weight * own)
+        return prob, pk, pix, xi, yi, ang
+
+    def _to_image(self, prob: np.ndarray, k: int, at: np.ndarray, ang: float) -> np.ndarray:
+        """Image point of heatmap peak ``k`` (flat index): the soft-argmax over its 5 x 5
+        neighbourhood, rotated back from the crop at ``at`` turned by ``ang``."""
+        cfg = self.cfg
+        s = cfg.crop_px
+        c = (s - 1) / 2.0
+        r, col = divmod(k, s)
+        ra, rb, ca_, cb = max(0, r - 2), min(s, r + 3), max(0, col - 2), min(s, col + 3)
+        win = prob[ra:rb, ca_:cb]
+        gy, gx = np.mgrid[ra:rb, ca_:cb]
+        cy, cx = (win * gy).sum() / win.sum(), (win * gx).sum() / win.sum()
+        u, v = (cx - c) * cfg.crop_scale, (cy - c) * cfg.crop_scale
+        ca, sa = math.cos(ang), math.sin(ang)
+        return at + np.array([ca * u - sa * v, sa * u + ca * v])
+
     def _extend(self, ctx: _Ctx, path: list, conf: list, limit: int, rejoin=None):
         """Step on from ``path`` (in place) until a stop; returns (termination, second-best peaks
         by path index, rejoin index). With ``rejoin`` = (dense earlier trace, its path indices,
@@ -451,7 +592,6 @@ class LearnedTracer:
         mask, match, width, s0, ends, first = ctx.mask, ctx.match, ctx.width, ctx.s0, ctx.ends, ctx.first
         term = Termination.STEP_LIMIT
         s = cfg.crop_px
-        c = (s - 1) / 2.0
         grid_y, grid_x = np.mgrid[0:s, 0:s]
         # A second peak this far (crop px) from the best is another strand: about a cable width,
         # so that strands side by side count, 2.5 to 4 crop px.
@@ -461,28 +601,8 @@ class LearnedTracer:
         fallbacks = 0
         for _ in range(max(0, limit - len(path))):
             arr = np.asarray(path)
-            hist = resample(arr, cfg.step_px)[-cfg.history :]
-            if len(hist) < cfg.history:
-                hist = np.concatenate([np.repeat(hist[:1], cfg.history - len(hist), 0), hist])
             d = arr[-1] - arr[-2]
-            ang = math.atan2(d[1], d[0])
-            prob, pix = self._step(ctx.fnp, arr[-1], ang, hist)
-            xi = np.clip(np.rint(pix[..., 0]).astype(int), 0, mask.shape[1] - 1)
-            yi = np.clip(np.rint(pix[..., 1]).astype(int), 0, mask.shape[0] - 1)
-            prob = prob * mask[yi, xi]
-            # Prefer the start's colour where cables of other colours cross or touch this one;
-            # the stop test uses the plain peak (an under-crossing is another colour on top). The
-            # colour of a candidate is its own or that of the cable a little further the same way,
-            # whichever matches better: where this cable passes under another, the point on top is
-            # the other's colour but the cable beyond it is this one's.
-            pk = float(prob.max())
-            own = match[yi, xi]
-            for ahead in p.colour_ahead:
-                ext = pix + ahead * (pix - arr[-1])
-                xe = np.clip(np.rint(ext[..., 0]).astype(int), 0, mask.shape[1] - 1)
-                ye = np.clip(np.rint(ext[..., 1]).astype(int), 0, mask.shape[0] - 1)
-                own = np.maximum(own, match[ye, xe] * mask[ye, xe])
-            prob = prob * (1.0 - p.colour_weight + p.colour_weight * own)
+            prob, pk, pix, xi, yi, ang = self._heat(ctx, arr)
             k = int(np.argmax(prob))
             if ends is not None and len(path) > first:
                 # At a given endpoint, stop unless the network clearly sees this cable go on, on
@@ -495,6 +615,8 @@ class LearnedTracer:
                 if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius and not goes_on:
                     rel, u = ends[j] - arr[-1], d / (np.linalg.norm(d) + 1e-9)
                     goes_on = abs(rel[0] * u[1] - rel[1] * u[0]) > max(0.6 * width, 5.0) and pk >= p.stop_prob
+                if j >= 0 and ctx.foreign is not None and ctx.foreign[j]:
+                    goes_on = pk >= p.stop_prob
                 if j >= 0 and np.linalg.norm(ends[j] - s0) > 3 * p.endpoint_radius and not goes_on:
                     term = Termination.ENDPOINT
                     break
@@ -513,24 +635,13 @@ class LearnedTracer:
                 path.append(q)
                 conf.append(pk)
                 continue
-            ca, sa = math.cos(ang), math.sin(ang)
-
-            def to_image(k: int, prob=prob, ca=ca, sa=sa, arr=arr) -> np.ndarray:
-                r, col = divmod(k, s)
-                ra, rb, ca_, cb = max(0, r - 2), min(s, r + 3), max(0, col - 2), min(s, col + 3)
-                win = prob[ra:rb, ca_:cb]
-                gy, gx = np.mgrid[ra:rb, ca_:cb]
-                cy, cx = (win * gy).sum() / win.sum(), (win * gx).sum() / win.sum()
-                u, v = (cx - c) * cfg.crop_scale, (cy - c) * cfg.crop_scale
-                return arr[-1] + np.array([ca * u - sa * v, sa * u + ca * v])
-
-            q = to_image(k)
+            q = self._to_image(prob, k, arr[-1], ang)
             # The best clearly different peak, kept in case this step turns out to start a retrace.
             r0, c0 = divmod(k, s)
             other = np.where((grid_y - r0) ** 2 + (grid_x - c0) ** 2 > sep2, prob, 0.0)
             k2 = int(np.argmax(other))
             if other.flat[k2] >= p.stop_prob * (1.0 - p.colour_weight):
-                alts[len(path)] = (to_image(k2), float(other.flat[k2]))
+                alts[len(path)] = (self._to_image(prob, k2, arr[-1], ang), float(other.flat[k2]))
             path.append(q)
             conf.append(pk)
             if rejoin is not None and arc_length(arr[rejoin[2] - 1 :])[-1] > 5 * width:
@@ -580,6 +691,7 @@ class _Ctx:
     s0: np.ndarray  # snapped start
     ends: np.ndarray | None  # given endpoints
     first: int  # path index of the first learned step
+    foreign: np.ndarray | None = None  # per given end: plainly another cable's (never stops the trace)
 
 
 def reference_net() -> nn.Module:

@@ -209,3 +209,87 @@ def test_repair_refuses_a_shortcut_and_a_branch_that_never_rejoins():
     assert shortcut is None
     away, _ = _repair_case([(150.0, 90.0), (160.0, 99.0)], None)  # another cable: never comes back
     assert away is None
+
+
+def _two_colour_scene():
+    """A yellow strand along y = 50 and a red one along y = 80 on grey, 5 px thick each."""
+    from ltodo.perception.mask import ColourMatch, _chroma
+
+    rgb = np.full((120, 300, 3), 90, np.uint8)
+    rgb[48:53, 20:280] = (230, 200, 40)
+    rgb[78:83, 20:280] = (200, 30, 30)
+    mask = (rgb != 90).any(-1)
+    match = ColourMatch(rgb, _chroma(np.array([[230, 200, 40]], np.uint8)))
+    return rgb, mask, match
+
+
+def test_another_colours_end_is_foreign_and_an_end_off_every_cable_is_not():
+    _, mask, match = _two_colour_scene()
+    ends = np.array([[100.0, 50.0], [150.0, 80.0], [150.0, 20.0]])  # on yellow, on red, on the table
+    assert LearnedTracer._foreign_ends(mask, match, ends).tolist() == [False, True, False]
+
+
+def test_start_candidates_offer_the_ways_out_the_trace_did_not_take():
+    """A tip lying on a strand (a 'T'): the trace set off right along the strand; the body (down)
+    and the strand's other way (left) are offered, the body first (not straight back)."""
+    from ltodo.perception.learned import _Ctx
+    from ltodo.perception.mask import ColourMatch
+
+    rgb = np.full((120, 200, 3), 90, np.uint8)
+    rgb[57:64, 10:190] = (230, 200, 40)  # the strand, y = 60
+    rgb[60:115, 97:104] = (230, 200, 40)  # the body, from the tip at (100, 60) down
+    mask = (rgb != 90).any(-1)
+    s0 = np.array([100.0, 60.0])
+    path = [s0 + [16.0 * i, 0.0] for i in range(6)]
+    ctx = _Ctx(np.zeros((2, 120, 200), np.float32), mask, ColourMatch(rgb, None), 7.0, s0, None, 4)
+    cands = LearnedTracer(_Blind(), TracerConfig())._start_candidates(ctx, path)
+    got = sorted(cands, key=lambda c: -c[0])
+    assert [j for _, j, _ in got] == [1, 1]
+    (_, _, body), (_, _, back) = got
+    assert abs(body[0] - 100.0) < 3 and body[1] > 70, body
+    assert back[0] < 90 and abs(back[1] - 60.0) < 3, back
+    # A free tip (the body alone): no other way out.
+    rgb[57:64, 10:190] = 90
+    rgb[60:115, 97:104] = (230, 200, 40)
+    mask = (rgb != 90).any(-1)
+    down = [s0 + [0.0, 16.0 * i] for i in range(4)]
+    ctx = _Ctx(np.zeros((2, 120, 200), np.float32), mask, ColourMatch(rgb, None), 7.0, s0, None, 4)
+    assert LearnedTracer(_Blind(), TracerConfig())._start_candidates(ctx, down) == []
+
+
+def test_a_way_out_of_the_start_must_come_back_past_the_start():
+    """Start candidates are spliced only when their detour rejoins within the first steps (the
+    tip lay on that strand); rejoining further on is a neighbour of the same colour."""
+    from ltodo.perception.learned import _Ctx
+    from ltodo.perception.mask import ColourMatch
+
+    rgb = np.full((100, 400, 3), 200, np.uint8)
+    path = [np.array([10.0 + 16 * i, 50.0]) for i in range(20)]
+    conf = [0.9] * 20
+    ctx = _Ctx(
+        np.zeros((2, 100, 400), np.float32),
+        np.ones((100, 400), bool),
+        ColourMatch(rgb, None),
+        6.0,
+        path[0],
+        None,
+        4,
+    )
+    loop = [(10.0, 80.0), (40.0, 95.0), (60.0, 70.0), (44.0, 52.0)]
+
+    def tracer_rejoining_at(k):
+        tracer = LearnedTracer(_Blind(), TracerConfig())
+
+        def scripted(ctx_, sub, sconf, limit, rejoin=None):
+            for q in loop:
+                sub.append(np.asarray(q, float))
+                sconf.append(0.5)
+            return Termination.STEP_LIMIT, {}, k
+
+        tracer._extend = scripted
+        return tracer
+
+    extra = [(0.9, 1, np.array([10.0, 66.0]))]
+    out = tracer_rejoining_at(2)._repair(ctx, path, conf, {}, 400, extra)
+    assert out is not None and np.allclose(out[0][1], [10.0, 66.0]) and np.allclose(out[0][-1], path[-1])
+    assert tracer_rejoining_at(9)._repair(ctx, path, conf, {}, 400, extra) is None
