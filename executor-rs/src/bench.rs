@@ -114,6 +114,18 @@ pub struct JitterResult {
     /// `/proc/stat`, all CPUs), ms; `None` where that is not available. A guest cannot schedule
     /// around it: a stolen vCPU stalls even a `SCHED_FIFO` thread.
     pub steal_ms: Option<f64>,
+    /// Time the loop thread spent runnable but waiting for this machine's own scheduler during
+    /// the run (`/proc/thread-self/schedstat`), ms; `None` where that is not available. Near zero
+    /// while intervals are off by milliseconds means the guest never made the loop wait: the
+    /// time went to the host (steal), not to another thread here.
+    pub run_wait_ms: Option<f64>,
+}
+
+/// Run-queue wait of the calling thread so far, ns (the second field of Linux's
+/// `/proc/thread-self/schedstat`).
+fn run_wait_ns() -> Option<u64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    stat.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// Total steal time of all CPUs so far, ms (Linux `/proc/stat`, in USER_HZ = 100 ticks/s).
@@ -337,11 +349,12 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
     forward: F,
 ) -> (JitterResult, crate::rt::RtStatus) {
     let steal_before = steal_ms();
-    let (times, report, rt) = std::thread::scope(|scope| {
+    let (times, report, rt, run_wait_ms) = std::thread::scope(|scope| {
         std::thread::Builder::new()
             .name(format!("bench-{name}"))
             .spawn_scoped(scope, || {
                 let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
+                let wait_before = run_wait_ns();
                 let sink = TimingSink {
                     times: RefCell::new(Vec::with_capacity(motion.plan.setpoints.len())),
                     forward,
@@ -352,7 +365,10 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
                     spin_margin,
                 };
                 let report = stream(motion, &sink, &Interrupt::default(), &params);
-                (sink.times.into_inner(), report, rt)
+                let wait = wait_before
+                    .zip(run_wait_ns())
+                    .map(|(a, b)| b.saturating_sub(a) as f64 / 1e6);
+                (sink.times.into_inner(), report, rt, wait)
             })
             .expect("spawn the bench thread")
             .join()
@@ -369,6 +385,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
             setpoints: times.len(),
             over_1ms: jitter.iter().filter(|j| **j > 1000.0).count(),
             steal_ms: steal_before.zip(steal_ms()).map(|(a, b)| b - a),
+            run_wait_ms,
             jitter: summary(jitter),
             max_late_us: report.max_lateness.as_secs_f64() * 1e6,
         },
@@ -454,7 +471,7 @@ fn markdown(report: &BenchReport) -> String {
     }
     md.push_str(&format!(
         "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}; spins the last {:.0} us before each deadline.\n\n\
-         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | CPU steal during the run (ms) |\n|---|---|---|---|---|---|---|---|\n",
+         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | CPU steal during the run (ms) | loop thread's run-queue wait (ms) |\n|---|---|---|---|---|---|---|---|---|\n",
         report.seconds,
         report.realtime.summary(),
         report.spin_margin_us,
@@ -462,7 +479,7 @@ fn markdown(report: &BenchReport) -> String {
     ));
     for j in &report.jitter {
         md.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} |\n",
             j.sink,
             j.setpoints,
             j.jitter.p50_us,
@@ -471,7 +488,9 @@ fn markdown(report: &BenchReport) -> String {
             j.max_late_us,
             j.over_1ms,
             j.steal_ms
-                .map_or_else(|| "-".to_string(), |v| format!("{v:.0}"))
+                .map_or_else(|| "-".to_string(), |v| format!("{v:.0}")),
+            j.run_wait_ms
+                .map_or_else(|| "-".to_string(), |v| format!("{v:.2}"))
         ));
     }
     md
