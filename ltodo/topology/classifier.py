@@ -203,6 +203,10 @@ def symmetric_logits(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
 class CnnClassifier:
     """:class:`OverUnderNet` behind the ``OverUnderClassifier`` interface, with a temperature."""
 
+    #: Labels come from image crops: without the image only the trace channels are left, and the
+    #: answer means nothing (services refuse such requests).
+    needs_image = True
+
     def __init__(
         self,
         net: OverUnderNet,

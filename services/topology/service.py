@@ -10,8 +10,9 @@ Over/under comes from an :class:`~ltodo.topology.cable_state.OverUnderClassifier
 :class:`Topology`, else from the weights named by the ``classifier`` setting: by default the shipped
 ``models/classifier/classifier.pt`` (``ltodo train classifier``). With the setting empty there is
 none, and a request whose cable crosses itself is answered ``ERROR_CODE_UNSUPPORTED`` (a cable
-without self-crossings needs no labels and gets a full answer). ``Trace`` has no field for labels,
-so labelled crossings cannot be sent here; callers that have labels use
+without self-crossings needs no labels and gets a full answer); with a classifier that reads the
+image (the shipped one), such a request without an image is answered ``ERROR_CODE_BAD_IMAGE``.
+``Trace`` has no field for labels, so labelled crossings cannot be sent here; callers that have labels use
 :func:`ltodo.topology.cable_state.analyze_traces` (or ``ltodo topology``) directly.
 """
 
@@ -159,6 +160,12 @@ def handle(
                 topology_pb2.TopologyReply,
                 f"over/under classification of the {len(own) // 2} self-crossings from the image",
                 "no classifier weights configured (setting `classifier` is empty)",
+            )
+        if own and image is None and getattr(classifier, "needs_image", False):
+            raise BadRequest(
+                common_pb2.ERROR_CODE_BAD_IMAGE,
+                f"the traced cable crosses itself {len(own) // 2} times and the request has no image: "
+                "over/under is classified from image crops (send the frame the traces come from)",
             )
         source = classifier if classifier is not None else []
         state = analyze_traces(traces, source, image=image)

@@ -69,6 +69,20 @@ def test_self_crossings_without_a_classifier_are_unsupported():
     assert "over/under" in reply.error.message and "3 self-crossings" in reply.error.message
 
 
+def test_self_crossings_without_the_image_are_refused_by_an_image_classifier():
+    """The shipped classifier labels crossings from image crops: no image, no labels (it would
+    answer from the trace channels alone)."""
+    px, z = to_pixels(trefoil(200))
+    clf = HeightClassifier(z)
+    clf.needs_image = True
+    reply = ask(Topology(clf), request(px))
+    assert reply.error.code == common_pb2.ERROR_CODE_BAD_IMAGE
+    assert "no image" in reply.error.message and "3 times" in reply.error.message
+    assert clf.images == []  # never asked
+    straight = np.array([[10.0, 10.0], [100.0, 20.0], [200.0, 15.0]])
+    assert ask(Topology(clf), request(straight)).error.code == common_pb2.ERROR_CODE_OK  # nothing to label
+
+
 def test_no_traces_is_unsupported():
     reply = ask(Topology(), topology_pb2.TopologyRequest())
     assert reply.error.code == common_pb2.ERROR_CODE_UNSUPPORTED and "without traces" in reply.error.message
@@ -129,8 +143,12 @@ def test_classifier_weights_from_the_config(tmp_path):
     bus = FakeBus()
     start(Topology(), TopologyConfig(instance="t", classifier=str(tmp_path / "ou.pt")), bus, Registry.load())
     px, _ = to_pixels(trefoil(200))
-    (reply,) = bus.query(KEY, request(px), topology_pb2.TopologyReply)
+    w, h = int(px[:, 0].max()) + 20, int(px[:, 1].max()) + 20
+    img = camera_pb2.Image(width=w, height=h, format=camera_pb2.PIXEL_FORMAT_RGB8, data=bytes(w * h * 3))
+    (reply,) = bus.query(KEY, request(px, image=img), topology_pb2.TopologyReply)
     assert reply.error.code == common_pb2.ERROR_CODE_OK and len(reply.crossings) == 6
+    (reply,) = bus.query(KEY, request(px), topology_pb2.TopologyReply)
+    assert reply.error.code == common_pb2.ERROR_CODE_BAD_IMAGE
     with pytest.raises(FileNotFoundError, match="not found"):
         start(
             Topology(),
