@@ -512,7 +512,7 @@ class LearnedTracer:
             if j < 1 or j >= len(path) - 1:
                 continue
             ai = np.clip(np.rint(a).astype(int), 0, [ctx.mask.shape[1] - 1, ctx.mask.shape[0] - 1])
-            if float(ctx.match[ai[1], ai[0]]) < 0.5:
+            if self._colour_near(ctx, ai) < 0.3:
                 continue
             if np.sqrt(((dense - a) ** 2).sum(1)).min() < 0.45 * ctx.width:
                 continue  # on cable the trace covers (the same strand, or the other of a crossing)
@@ -535,6 +535,16 @@ class LearnedTracer:
             new_alts.update({i + shift: v for i, v in alts.items() if i > k})
             return sub + list(path[k + 1 :]), sconf + list(conf[k + 1 :]), new_alts
         return None
+
+    @staticmethod
+    def _colour_near(ctx: _Ctx, at: np.ndarray) -> float:
+        """Best colour match on cable within half a width of pixel ``at``: a single pixel may be a
+        highlight (whitened, so another chromaticity) on a cable of the start's colour."""
+        r = max(1, int(round(0.5 * ctx.width)))
+        h, w = ctx.mask.shape
+        xa, xb, ya, yb = max(0, at[0] - r), min(w, at[0] + r + 1), max(0, at[1] - r), min(h, at[1] + r + 1)
+        gy, gx = np.mgrid[ya:yb, xa:xb]
+        return float((ctx.match[gy, gx] * ctx.mask[ya:yb, xa:xb]).max())
 
     def _heat(self, ctx: _Ctx, arr: np.ndarray):
         """The network's view one step on from the end of ``arr`` (at least two points).
