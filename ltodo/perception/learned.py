@@ -47,6 +47,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -101,6 +102,7 @@ class LearnedParams:
     repair_tries: int = 4  # second-best peaks on uncovered cable followed per repair
     repair_steps: int = 60  # steps a detour may take before it must rejoin the trace
     threads: int = 1  # torch threads while tracing: one small crop per step gains nothing from more
+    min_length: float = 200.0  # a trace ending at an endpoint sooner tries the start's other ways out
 
 
 def _block(cin: int, cout: int) -> nn.Sequential:
@@ -389,7 +391,7 @@ class LearnedTracer:
             None,
             match=match,  # given ends: judged by the learned loop, which sees more
         )
-        if init.termination != Termination.STEP_LIMIT or len(init.path) < 2:
+        if len(init.path) < 2:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
         path = list(resample(init.path, cfg.step_px))
         match = match.along(init.path, mask)
@@ -400,9 +402,28 @@ class LearnedTracer:
         foreign = None if ends is None else self._foreign_ends(mask, match, ends)
         ctx = _Ctx(fnp, mask, match, width, s0, ends, len(path), foreign)
         conf = [1.0] * len(path)
-        term, alts, _ = self._extend(ctx, path, conf, limit)
+        short = arc_length(np.asarray(path))[-1] < p.min_length
+        if init.termination == Termination.STEP_LIMIT:
+            term, alts, _ = self._extend(ctx, path, conf, limit)
+        elif init.termination == Termination.ENDPOINT and short:
+            term, alts = init.termination, {}
+        else:
+            return TraceResult(init.path, init.confidence, init.termination, self.name)
         alts = {**self._init_alts(ctx, path), **alts}
         extra = self._start_candidates(ctx, path)
+        if term == Termination.ENDPOINT and arc_length(np.asarray(path))[-1] < p.min_length and extra:
+            # An end this close is not plausible for a cable: the first step went along another
+            # strand that ends nearby (the tip touches it). Take the longest other way out that
+            # ends somewhere too, if any is longer.
+            for _, _, a in sorted(extra, key=lambda t: -t[0]):
+                sub, sconf = [path[0], a], [conf[0], 0.5]
+                t2, alts2, _ = self._extend(dataclasses.replace(ctx, first=2), sub, sconf, limit)
+                if arc_length(np.asarray(sub))[-1] > arc_length(np.asarray(path))[-1] and t2 in (
+                    Termination.ENDPOINT,
+                    Termination.EDGE,
+                ):
+                    path, conf, term, alts = sub, sconf, t2, alts2
+            extra = []
         for _ in range(p.max_repairs):
             repaired = self._repair(ctx, path, conf, alts, limit, extra)
             if repaired is None:
@@ -458,7 +479,7 @@ class LearnedTracer:
         opposite to the step taken first (the strand the tip lies on leaves both ways, one of
         them straight back)."""
         cfg, mask = self.cfg, ctx.mask
-        r = cfg.step_px
+        r = max(cfg.step_px, 2.0 * ctx.width)  # clear of the blob a tip on a strand makes
         ang = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
         ring = ctx.s0[None] + r * np.stack([np.cos(ang), np.sin(ang)], 1)
         h, w = mask.shape

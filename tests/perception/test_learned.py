@@ -293,3 +293,23 @@ def test_a_way_out_of_the_start_must_come_back_past_the_start():
     out = tracer_rejoining_at(2)._repair(ctx, path, conf, {}, 400, extra)
     assert out is not None and np.allclose(out[0][1], [10.0, 66.0]) and np.allclose(out[0][-1], path[-1])
     assert tracer_rejoining_at(9)._repair(ctx, path, conf, {}, 400, extra) is None
+
+
+def test_a_trace_ending_implausibly_soon_takes_the_starts_longer_way_out():
+    """The free end touches a strand that ends 50 px away and the first step goes up that strand;
+    the trace ends on the long body's far end instead (and does not without ``min_length``)."""
+    from ltodo.perception.learned import LearnedParams
+
+    rgb = np.full((180, 420, 3), 90, np.uint8)
+    rgb[48:104, 97:104] = (230, 200, 40)  # the strand, ending at (100, 50)
+    rgb[97:104, 100:392] = (230, 200, 40)  # the body, from the tip at (100, 100) to (390, 100)
+    ends = np.array([[100.0, 50.0], [390.0, 100.0]])
+
+    def trace(min_length):
+        params = LearnedParams(max_fallbacks=60, min_length=min_length)
+        return LearnedTracer(_Blind(), TracerConfig(), params).trace(rgb, (100.0, 92.0), endpoints=ends)
+
+    r = trace(200.0)
+    assert np.linalg.norm(r.path[-1] - [390.0, 100.0]) < 25, (r.termination, r.path[-1])
+    assert r.termination == Termination.ENDPOINT
+    assert np.linalg.norm(trace(0.0).path[-1] - [100.0, 50.0]) < 10  # the strand's end, as it went
