@@ -255,6 +255,20 @@ class LearnedTracer:
         self.cfg = cfg
         self.p = params or LearnedParams()
         self._uv: tuple[np.ndarray, np.ndarray] | None = None
+        self._frozen: torch.jit.ScriptModule | None = None
+
+    def _one_crop_net(self):
+        """The network for one 1 x 3 x S x S crop: traced and frozen on first use (the same
+        numbers as the module; about a tenth less per-call overhead, which is most of a call at
+        this size). Weights changed after the first trace are not seen (make a new tracer); a model
+        switched back to training mode is used as it is."""
+        if self.model.training:
+            return self.model
+        if self._frozen is None:
+            example = torch.zeros(1, 3, self.cfg.crop_px, self.cfg.crop_px)
+            with torch.inference_mode(False), torch.no_grad():
+                self._frozen = torch.jit.freeze(torch.jit.trace(self.model, example))
+        return self._frozen
 
     @classmethod
     def load(cls, path: str | Path, params: LearnedParams | None = None) -> LearnedTracer:
@@ -330,7 +344,7 @@ class LearnedTracer:
     def _step(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
         """Heatmap (S, S) of one crop and the image pixel (S, S, 2) under each crop pixel."""
         inp, pix = self.crop_input(feats, at, ang, hist)
-        return torch.sigmoid(self.model(torch.from_numpy(inp)[None]))[0].numpy(), pix
+        return torch.sigmoid(self._one_crop_net()(torch.from_numpy(inp)[None]))[0].numpy(), pix
 
     def _fallback_step(
         self, mask: np.ndarray, arr: np.ndarray, width: float, match: ColourMatch
@@ -589,12 +603,19 @@ class LearnedTracer:
         # whichever matches better: where this cable passes under another, the point on top is
         # the other's colour but the cable beyond it is this one's.
         pk = float(prob.max())
-        own = match[yi, xi]
-        for ahead in p.colour_ahead:
-            ext = pix + ahead * (pix - arr[-1])
-            xe = np.clip(np.rint(ext[..., 0]).astype(int), 0, mask.shape[1] - 1)
-            ye = np.clip(np.rint(ext[..., 1]).astype(int), 0, mask.shape[0] - 1)
-            own = np.maximum(own, match[ye, xe] * mask[ye, xe])
+        # Only where the network sees something: elsewhere the weight cannot make a peak (every
+        # use of the weighted map needs at least stop_prob * (1 - colour_weight) >> 1e-3).
+        sel = prob > 1e-3
+        own = np.zeros_like(prob)
+        if sel.any():
+            at = pix[sel]
+            o = match[yi[sel], xi[sel]]
+            for ahead in p.colour_ahead:
+                ext = at + ahead * (at - arr[-1])
+                xe = np.clip(np.rint(ext[:, 0]).astype(int), 0, mask.shape[1] - 1)
+                ye = np.clip(np.rint(ext[:, 1]).astype(int), 0, mask.shape[0] - 1)
+                o = np.maximum(o, match[ye, xe] * mask[ye, xe])
+            own[sel] = o
         prob = prob * (1.0 - p.colour_weight + p.colour_weight * own)
         return prob, pk, pix, xi, yi, ang
 
