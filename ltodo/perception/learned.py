@@ -488,12 +488,30 @@ class LearnedTracer:
 
         Where the free end lies on a strand of its own cable (or of one of the same colour), the
         first step may set off along that strand and leave out the cable between the tip and
-        where it passes under it. The cable of the start's colour around the start, on a ring one
-        step out, shows every way out; those the trace does not cover are tried, the least
-        opposite to the step taken first (the strand the tip lies on leaves both ways, one of
-        them straight back)."""
-        cfg, mask = self.cfg, ctx.mask
-        r = max(cfg.step_px, 2.0 * ctx.width)  # clear of the blob a tip on a strand makes
+        where it passes under it. The cable of the start's colour on a ring around the start
+        shows every way out; those the trace does not cover are tried, the least opposite to the
+        step taken first (the strand the tip lies on leaves both ways, one of them straight
+        back). Two rings: one step out (a small loop at the tip), and two widths out (clear of
+        the wide blob a tip lying on a strand makes)."""
+        first = np.asarray(path[1]) - ctx.s0
+        first = first / (np.linalg.norm(first) + 1e-9)
+        dense = resample(np.asarray(path), 2.0)
+        out: list = []
+        for r in sorted({float(self.cfg.step_px), max(float(self.cfg.step_px), 2.0 * ctx.width)}):
+            for a in self._ring_exits(ctx, r):
+                if np.sqrt(((dense - a) ** 2).sum(1)).min() < ctx.width:
+                    continue  # the way the trace went
+                u = (a - ctx.s0) / r
+                if any(float(u @ ((b - ctx.s0) / np.linalg.norm(b - ctx.s0))) > 0.94 for _, _, b in out):
+                    continue  # the same way out, seen on the other ring
+                out.append((0.75 + 0.25 * float(u @ first), 1, a))
+        return out
+
+    @staticmethod
+    def _ring_exits(ctx: _Ctx, r: float) -> list:
+        """Middles of the arcs of cable of the start's colour on the circle of radius ``r`` about
+        the start (none when the circle lies wholly on or off such cable)."""
+        mask = ctx.mask
         ang = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
         ring = ctx.s0[None] + r * np.stack([np.cos(ang), np.sin(ang)], 1)
         h, w = mask.shape
@@ -514,17 +532,7 @@ class LearnedTracer:
                 cur = []
         if cur:
             arcs.append(cur)
-        first = np.asarray(path[1]) - ctx.s0
-        first = first / (np.linalg.norm(first) + 1e-9)
-        dense = resample(np.asarray(path), 2.0)
-        out = []
-        for arc in arcs:
-            a = ring[arc[len(arc) // 2] % len(ang)]
-            if np.sqrt(((dense - a) ** 2).sum(1)).min() < ctx.width:
-                continue  # the way the trace went
-            u = (a - ctx.s0) / r
-            out.append((0.75 + 0.25 * float(u @ first), 1, a))
-        return out
+        return [ring[arc[len(arc) // 2] % len(ang)] for arc in arcs]
 
     def _repair(self, ctx: _Ctx, path: list, conf: list, alts: dict, limit: int, extra=()):
         """Put back a loop the trace skipped, or None when there is none to put back.
@@ -539,10 +547,11 @@ class LearnedTracer:
         dense = resample(arr, 2.0)
         idx = np.interp(arc_length(dense), arc_length(arr), np.arange(len(arr)))
         cands = []
-        # A way out of the start must come back past the start itself (within the first steps):
-        # the tip lies on that strand. Rejoining further on is a neighbour of the same colour.
+        # A way out of the start must come back past the start itself (onto the trace's first
+        # two steps): the tip lies on that strand. Rejoining further on is a neighbour of the
+        # same colour, or of a colour the tip's own pixels mix with.
         items = [(j, a, pa, None) for j, (a, pa) in alts.items()]
-        items += [(j, a, pa, ctx.first) for pa, j, a in extra]
+        items += [(j, a, pa, 2) for pa, j, a in extra]
         for j, a, pa, kmax in items:
             if j < 1 or j >= len(path) - 1:
                 continue
