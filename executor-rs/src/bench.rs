@@ -34,7 +34,7 @@ pub struct BenchArgs {
     pub period_ms: f64,
     /// Microseconds before each deadline the loop spins instead of sleeping (the node's
     /// `--spin-margin-us`).
-    #[arg(long, default_value_t = 1000.0)]
+    #[arg(long, default_value_t = crate::stream::SPIN_MARGIN.as_secs_f64() * 1e6)]
     pub spin_margin_us: f64,
     /// Also measure the loop publishing into Zenoh (a peer session on loopback, no router
     /// needed; with --connect, a client of that router).

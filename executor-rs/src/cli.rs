@@ -65,7 +65,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub control_period_ms: Option<f64>,
     /// Microseconds before each deadline the setpoint loop spins instead of sleeping
-    /// (default 1000; 0 sleeps all the way).
+    /// (default 300; 0 sleeps all the way).
     #[arg(long)]
     pub spin_margin_us: Option<f64>,
     /// Instance name used in the status and liveliness keys.

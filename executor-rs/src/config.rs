@@ -5,7 +5,7 @@
 //! |---|---|---|---|
 //! | Zenoh endpoints to connect to | `tcp/127.0.0.1:7447` | `LTODO_CONNECT` (comma-separated) | `--connect` (repeatable or comma-separated) |
 //! | control period, milliseconds | 4 (YuMi EGM rate, 250 Hz) | `LTODO_CONTROL_PERIOD_MS` | `--control-period-ms` |
-//! | spin margin, microseconds: the setpoint loop spins this long before each deadline instead of sleeping | 1000, or a quarter of a shorter period | `LTODO_SPIN_MARGIN_US` | `--spin-margin-us` |
+//! | spin margin, microseconds: the setpoint loop spins this long before each deadline instead of sleeping | 300, or a quarter of a shorter period | `LTODO_SPIN_MARGIN_US` | `--spin-margin-us` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
 //! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |

@@ -12,7 +12,7 @@
 //! wait for a whole scheduler slice behind other processes (milliseconds), and a page fault on
 //! a swapped-out or never-touched page stalls it just as long. A `SCHED_FIFO` thread preempts
 //! every ordinary thread as soon as its sleep ends. The loop sleeps most of each period and
-//! spins only for the last [`crate::stream::StreamParams::spin_margin`] (1 ms of 4 by default), well inside the kernel's real-time
+//! spins only for the last [`crate::stream::StreamParams::spin_margin`] (0.3 ms of 4 by default), well inside the kernel's real-time
 //! throttling budget, so it cannot starve the machine.
 
 use serde::Serialize;

@@ -36,11 +36,12 @@ use crate::planner::{self, KinematicLimits, KinematicState, Plan, Setpoint};
 use crate::supervisor::{Motion, Outcome};
 
 /// Default of [`StreamParams::spin_margin`]: the loop sleeps until this long before a deadline,
-/// then spins. A sleeping thread's wake-up can be late by more than the usual tens of
-/// microseconds (on a virtual machine, a halted vCPU waits for the host to run it again, up to a
-/// millisecond under load); spinning the last millisecond absorbs that, at a quarter of one core
-/// at the default 4 ms period. Lower it (`--spin-margin-us`) on a machine with reliable wake-ups.
-pub const SPIN_MARGIN: Duration = Duration::from_micros(1000);
+/// then spins. Large enough to absorb the usual Linux sleep overshoot (tens to a few hundred
+/// microseconds), small enough to cost under a tenth of a core at 4 ms. On a virtual machine a
+/// halted vCPU can wait for the host for up to a millisecond; raise it there
+/// (`--spin-margin-us 1000` costs a quarter of one core, which a simulator on the same 2 cores
+/// then lacks).
+pub const SPIN_MARGIN: Duration = Duration::from_micros(300);
 
 /// Longest single sleep while waiting, so an e-stop is noticed within about a millisecond even
 /// between setpoints of a slow control period.

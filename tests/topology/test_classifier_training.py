@@ -150,7 +150,7 @@ def test_shipped_weights_label_a_procedural_scene():
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no shipped classifier weights")
 def test_the_topology_service_uses_the_shipped_weights_by_default():
-    from ltodo_msgs import common_pb2, topology_pb2
+    from ltodo_msgs import camera_pb2, common_pb2, topology_pb2
     from services.runtime.bus import FakeBus
     from services.runtime.node import start
     from services.runtime.registry import Registry
@@ -162,5 +162,10 @@ def test_the_topology_service_uses_the_shipped_weights_by_default():
     bus = FakeBus()
     start(Topology(), TopologyConfig(instance="t"), bus, Registry.load())
     px, _ = to_pixels(trefoil(200))
-    (reply,) = bus.query(KEY, request(px), topology_pb2.TopologyReply)
+    w, h = int(px[:, 0].max()) + 20, int(px[:, 1].max()) + 20
+    img = camera_pb2.Image(width=w, height=h, format=camera_pb2.PIXEL_FORMAT_RGB8, data=bytes(w * h * 3))
+    (reply,) = bus.query(KEY, request(px, image=img), topology_pb2.TopologyReply)
     assert reply.error.code == common_pb2.ERROR_CODE_OK and len(reply.crossings) == 6
+    # Without the image the shipped (image-reading) classifier cannot label them: refused.
+    (reply,) = bus.query(KEY, request(px), topology_pb2.TopologyReply)
+    assert reply.error.code == common_pb2.ERROR_CODE_BAD_IMAGE
