@@ -154,19 +154,14 @@ def test_passes_another_cables_end_beside_the_trace(scene):
     assert np.linalg.norm(r.path[-1] - c.pixels[-1]) < 30, (r.termination, r.path[-1])
 
 
-def _repair_case(detour_pts, rejoin_at):
-    """A straight 20-point trace along y = 50 with one second-best peak at index 8, 10 px off it;
-    ``_extend`` scripted to walk ``detour_pts`` from there and report a rejoin at ``rejoin_at``."""
+def _straight_trace(first: int):
+    """A straight 20-point trace along y = 50 (16 px steps) on a 400 x 100 all-cable mask, its
+    confidences, and the trace context (width 6, learned steps from ``first``)."""
     from ltodo.perception.learned import _Ctx
     from ltodo.perception.mask import ColourMatch
 
-    cfg = TracerConfig()
-    tracer = LearnedTracer(_Blind(), cfg)
     rgb = np.full((100, 400, 3), 200, np.uint8)
     path = [np.array([10.0 + 16 * i, 50.0]) for i in range(20)]
-    conf = [0.9] * 20
-    alt = np.array([10.0 + 16 * 8, 60.0])
-    alts = {8: (alt, 0.4), 15: (np.array([250.0, 70.0]), 0.1)}
     ctx = _Ctx(
         np.zeros((2, 100, 400), np.float32),
         np.ones((100, 400), bool),
@@ -174,8 +169,20 @@ def _repair_case(detour_pts, rejoin_at):
         6.0,
         path[0],
         None,
-        2,
+        first,
     )
+    return path, [0.9] * 20, ctx
+
+
+def _repair_case(detour_pts, rejoin_at):
+    """A straight 20-point trace along y = 50 with one second-best peak at index 8, 10 px off it;
+    ``_extend`` scripted to walk ``detour_pts`` from there and report a rejoin at ``rejoin_at``."""
+
+    cfg = TracerConfig()
+    tracer = LearnedTracer(_Blind(), cfg)
+    path, conf, ctx = _straight_trace(first=2)
+    alt = np.array([10.0 + 16 * 8, 60.0])
+    alts = {8: (alt, 0.4), 15: (np.array([250.0, 70.0]), 0.1)}
 
     def scripted(ctx_, sub, sconf, limit, rejoin=None):
         assert rejoin is not None
@@ -260,21 +267,8 @@ def test_start_candidates_offer_the_ways_out_the_trace_did_not_take():
 def test_a_way_out_of_the_start_must_come_back_past_the_start():
     """Start candidates are spliced only when their detour rejoins within the first steps (the
     tip lay on that strand); rejoining further on is a neighbour of the same colour."""
-    from ltodo.perception.learned import _Ctx
-    from ltodo.perception.mask import ColourMatch
 
-    rgb = np.full((100, 400, 3), 200, np.uint8)
-    path = [np.array([10.0 + 16 * i, 50.0]) for i in range(20)]
-    conf = [0.9] * 20
-    ctx = _Ctx(
-        np.zeros((2, 100, 400), np.float32),
-        np.ones((100, 400), bool),
-        ColourMatch(rgb, None),
-        6.0,
-        path[0],
-        None,
-        4,
-    )
+    path, conf, ctx = _straight_trace(first=4)
     loop = [(10.0, 80.0), (40.0, 95.0), (60.0, 70.0), (44.0, 52.0)]
 
     def tracer_rejoining_at(k):
