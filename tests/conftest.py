@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,6 +15,25 @@ import pytest
 from services import launcher
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def spawn(args: list[str], **kwargs) -> subprocess.Popen:
+    """Start a long-running service whose stderr goes to a temporary file, read by :func:`log_of`.
+
+    Never a pipe: nobody reads a pipe while the test runs, and a service that logs 64 KiB (a
+    chatty executor over a whole module, tracebacks at shutdown) would block on its next write."""
+    log = tempfile.TemporaryFile()  # noqa: SIM115 (lives as long as the process; closed with it)
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=log, **kwargs)
+    proc.log_file = log  # type: ignore[attr-defined]
+    return proc
+
+
+def log_of(proc: subprocess.Popen, tail: int = 2000) -> str:
+    """The last ``tail`` characters a process started by :func:`spawn` wrote to stderr."""
+    f = proc.log_file  # type: ignore[attr-defined]
+    f.flush()
+    f.seek(0)
+    return f.read().decode(errors="replace")[-tail:]
 
 
 def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
@@ -57,22 +77,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 def start_simulator(router: str, instance: str, scenario: str) -> subprocess.Popen:
     """The simulator service as a client of ``router`` (lockstep, the default)."""
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.simulator",
-            "--connect",
-            router,
-            "--instance",
-            instance,
-            "--scenario",
-            scenario,
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    args = [sys.executable, "-m", "services.simulator", "--connect", router, "--instance", instance]
+    return spawn([*args, "--scenario", scenario], cwd=REPO)
 
 
 def wait_ready(bus, key: str, timeout: float = 120.0):
@@ -97,12 +103,8 @@ def wait_ready(bus, key: str, timeout: float = 120.0):
 def router() -> Iterator[str]:
     """A Python Zenoh router on a free loopback port; yields its endpoint."""
     port = launcher.free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    args = [sys.executable, "-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+    proc = spawn(args, cwd=REPO)
     try:
         wait_port(port, proc)
         yield f"tcp/127.0.0.1:{port}"
@@ -125,10 +127,8 @@ def executor(router: str, executor_bin: Path) -> Iterator[subprocess.Popen]:
     from ltodo_msgs import health_pb2
     from services.runtime.bus import BusError, ZenohBus
 
-    proc = subprocess.Popen(
+    proc = spawn(
         [str(executor_bin), "run", "--connect", router, "--instance", "executor-test"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
         env={**os.environ, "RUST_LOG": "info"},
     )
     bus = ZenohBus.open("client", [router], [])
@@ -136,7 +136,7 @@ def executor(router: str, executor_bin: Path) -> Iterator[subprocess.Popen]:
         deadline = time.monotonic() + 20
         while True:
             if proc.poll() is not None:
-                raise RuntimeError(f"executor exited: {proc.stderr.read().decode()[-2000:]}")
+                raise RuntimeError(f"executor exited: {log_of(proc)}")
             try:
                 bus.query("ltodo/status/executor/*", None, health_pb2.ServiceStatus, timeout=0.5)
                 break

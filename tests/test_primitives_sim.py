@@ -23,8 +23,9 @@ import pytest
 
 from ltodo_msgs import common_pb2, motion_pb2, sim_pb2
 from services.executor_client import ExecutorClient
+from services.simulator.client import step_after
 from services.simulator.world.world import PhysicsParams, World
-from tests.conftest import start_simulator, stop_process, wait_ready
+from tests.conftest import log_of, start_simulator, stop_process, wait_ready
 
 pytestmark = pytest.mark.usefixtures("executor")
 
@@ -69,7 +70,7 @@ def test_cage_pinch_dilation_pulls_the_cable_points_apart(bus, simulator):
         wait_ready(bus, "ltodo/status/simulator/sim-prim")
     except TimeoutError:
         if simulator.poll() is not None:
-            raise RuntimeError(f"simulator exited: {simulator.stderr.read().decode()[-2000:]}") from None
+            raise RuntimeError(f"simulator exited: {log_of(simulator)}") from None
         raise
     before = _centreline(bus)
     cage_i = _pick(before, +1.0)
@@ -91,8 +92,8 @@ def test_cage_pinch_dilation_pulls_the_cable_points_apart(bus, simulator):
     motion = client.run(cmd, timeout=90.0)
     assert motion.ack.accepted, motion.ack.error.message
     assert motion.result.status == motion_pb2.MOTION_STATUS_SUCCEEDED, motion.result.error.message
-    # let the released cable settle
-    bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=250), sim_pb2.StepReply)
+    # once the simulator has taken the last setpoint (it may run behind), let the cable settle
+    step_after(bus, motion.result, steps=250, timeout=120.0)
     after = _centreline(bus)
 
     actions = [c.action for c in gripper_cmds if c.command_id == motion.ack.command_id]

@@ -10,11 +10,12 @@ import time
 
 import pytest
 
-from ltodo_msgs import health_pb2
+from ltodo_msgs import health_pb2, motion_pb2, sim_pb2
 from services.runtime.bus import BusError
 from services.runtime.node import EXIT_REGISTRY
 from services.runtime.registry import DEFAULT_REGISTRY
-from tests.conftest import REPO
+from services.simulator.world.robot import HOME
+from tests.conftest import REPO, log_of, start_simulator, stop_process, wait_ready
 
 
 def _start(router: str, *extra: str) -> subprocess.Popen:
@@ -87,3 +88,30 @@ def test_service_rejects_bad_config_before_connecting():
     )
     assert proc.returncode == 2
     assert b"config file /nonexistent/config.toml" in proc.stderr
+
+
+def test_simulator_behind_a_setpoint_stream_stops_promptly_and_drops_the_backlog(router, bus):
+    """A simulator that fell behind the executor's stream does not replay it after SIGTERM."""
+    proc = start_simulator(router, "sim-backlog", "overhand")
+    try:
+        wait_ready(bus, "ltodo/status/simulator/sim-backlog")
+        clocks: list[sim_pb2.SimClock] = []
+        bus.subscribe("ltodo/sim/clock", sim_pb2.SimClock, lambda m, _k: clocks.append(m))
+        pub = bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint)
+        home = motion_pb2.JointVector(values=HOME["left"].tolist())  # valid, and it changes nothing
+        for i in range(20_000):  # 80 s of motion: far more than the simulator takes in a second
+            pub.put(motion_pb2.JointSetpoint(command_id=5, index=i, left_position=home))
+        time.sleep(1.0)
+        # it is behind (read from the published clock: a query would queue behind the backlog)
+        assert clocks and 0 < clocks[-1].setpoints_taken < 20_000, clocks[-1:]
+        t0 = time.monotonic()
+        code = stop_process(proc)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    log = log_of(proc, tail=100_000)
+    assert code == 0, log[-2000:]
+    assert elapsed < 5.0
+    assert "pending samples or queries on bus:ltodo/executor/setpoint" in log
+    assert '"level": "error"' not in log  # no handler ran on a closed world

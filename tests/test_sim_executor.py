@@ -14,6 +14,7 @@ import pytest
 from ltodo import yumi
 from ltodo_msgs import motion_pb2, sim_pb2
 from services.executor_client import ExecutorClient
+from services.simulator.client import step_after
 from tests.conftest import start_simulator, stop_process, wait_ready
 
 pytestmark = pytest.mark.usefixtures("executor")
@@ -52,16 +53,12 @@ def test_setpoints_drive_the_simulated_robot_in_lockstep(bus, simulator):
     assert motion.ack.accepted, motion.ack.error.message
     assert motion.result.status == motion_pb2.MOTION_STATUS_SUCCEEDED
     n = motion.result.setpoints_sent
-    # the simulator consumed every setpoint: its clock moved by exactly n control periods
-    deadline = time.monotonic() + 10
-    while True:
-        (after,) = bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=1), sim_pb2.StepReply)
-        if after.clock.step - before.clock.step >= n + 1 or time.monotonic() > deadline:
-            break
-        time.sleep(0.05)
-    assert after.clock.step - before.clock.step == n + 1
+    # the simulator took every setpoint: its clock moved by exactly n control periods (1 step each)
+    after = step_after(bus, motion.result, steps=1)
+    assert (after.last_command_id, after.setpoints_taken) == (motion.ack.command_id, n)
+    assert after.step - before.clock.step == n + 1
     # let the position controllers settle, then the arm is where it was sent
-    bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=250), sim_pb2.StepReply)
+    step_after(bus, None, steps=250)
     time.sleep(0.3)
     with lock:
         state = latest["state"]

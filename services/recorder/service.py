@@ -75,6 +75,7 @@ class Recorder(Service):
 
     name = "recorder"
     config_class = RecorderConfig
+    drain_on_stop = True  # what reached the recorder before SIGTERM goes into the file
     declarations = [
         Declaration(STATUS_KEY, "publisher"),
         *[Declaration(k, "subscriber") for k in recorded_keys(Registry.load())],

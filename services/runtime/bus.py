@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -106,6 +107,15 @@ class Bus(ABC):
         """Keys of the liveliness tokens currently matching ``key``."""
 
     @abstractmethod
+    def quiesce(self, drop_pending: bool = True, timeout: float = 5.0) -> None:
+        """Stop delivering: undeclare subscribers and queryables, then let the handlers finish.
+
+        A stopping service must not go on running a backlog of stale samples (a simulator that
+        fell behind a setpoint stream would replay seconds of motion after SIGTERM), so jobs not
+        yet started are dropped unless ``drop_pending`` is false (a recorder writes its backlog).
+        Waits at most ``timeout`` seconds in all for handlers already running. Idempotent."""
+
+    @abstractmethod
     def close(self) -> None:
         """Undeclare everything and release the connection. Idempotent."""
 
@@ -114,12 +124,15 @@ class _Worker:
     """One thread that runs handlers in arrival order, so network threads never block."""
 
     def __init__(self, name: str) -> None:
+        self.name = name
         self._queue: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self._stopping = False
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
     def submit(self, job: Callable[[], None]) -> None:
-        self._queue.put(job)
+        if not self._stopping:
+            self._queue.put(job)
 
     def _loop(self) -> None:
         while (job := self._queue.get()) is not None:
@@ -128,9 +141,26 @@ class _Worker:
             except Exception:  # a handler bug must not kill the worker
                 log.exception("bus handler failed")
 
-    def stop(self, timeout: float = 2.0) -> None:
+    def request_stop(self, drop_pending: bool) -> int:
+        """Refuse new jobs, optionally discard the queued ones, and end the loop after them.
+
+        Returns how many queued jobs were discarded."""
+        self._stopping = True
+        dropped = 0
+        if drop_pending:
+            while True:
+                try:
+                    job = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                dropped += job is not None
         self._queue.put(None)
-        self._thread.join(timeout)
+        return dropped
+
+    def join(self, timeout: float) -> bool:
+        """Wait for the loop to end; True if it did."""
+        self._thread.join(max(0.0, timeout))
+        return not self._thread.is_alive()
 
 
 def zenoh_config(mode: str, connect: list[str], listen: list[str]) -> Any:
@@ -156,7 +186,9 @@ class ZenohBus(Bus):
         self._zenoh = zenoh
         self.session = session
         self._declared: list[Any] = []
+        self._handlers: list[Any] = []  # subscribers and queryables, undeclared first on quiesce
         self._workers: list[_Worker] = []
+        self._quiesced = False
         self._closed = False
         self._lock = threading.Lock()
 
@@ -199,7 +231,7 @@ class ZenohBus(Bus):
 
             worker.submit(job)
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        self._handlers.append(self.session.declare_subscriber(key, on_sample))
 
     def queryable(
         self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
@@ -228,7 +260,7 @@ class ZenohBus(Bus):
 
             worker.submit(job)
 
-        self._declared.append(self.session.declare_queryable(key, on_query))
+        self._handlers.append(self.session.declare_queryable(key, on_query))
 
     def query(
         self,
@@ -270,19 +302,36 @@ class ZenohBus(Bus):
             if r.ok is not None
         )
 
-    def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        for decl in reversed(self._declared):
+    @staticmethod
+    def _undeclare(decls: list[Any]) -> None:
+        for decl in reversed(decls):
             try:
                 decl.undeclare()
             except Exception:  # already gone with a dead session: nothing left to release
                 log.debug("undeclare failed", exc_info=True)
-        self._declared.clear()
+        decls.clear()
+
+    def quiesce(self, drop_pending: bool = True, timeout: float = 5.0) -> None:
+        with self._lock:
+            if self._quiesced:
+                return
+            self._quiesced = True
+        self._undeclare(self._handlers)
         for worker in self._workers:
-            worker.stop()
+            if dropped := worker.request_stop(drop_pending):
+                log.info("shutting down: dropped %d pending samples or queries on %s", dropped, worker.name)
+        deadline = time.monotonic() + timeout
+        for worker in self._workers:
+            if not worker.join(deadline - time.monotonic()):
+                log.warning("shutting down: the handler on %s is still running", worker.name)
+
+    def close(self) -> None:
+        self.quiesce()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._undeclare(self._declared)
         self.session.close()
 
 
@@ -376,6 +425,10 @@ class FakeBus(Bus):
 
     def alive(self, key: str, timeout: float = 2.0) -> list[str]:
         return sorted(t for t in self.tokens if intersects(key, t))
+
+    def quiesce(self, drop_pending: bool = True, timeout: float = 5.0) -> None:
+        self.subscribers.clear()
+        self.queryables.clear()
 
     def close(self) -> None:
         self.closed = True

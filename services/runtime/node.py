@@ -123,13 +123,17 @@ class Service(ABC):
     config_class: ClassVar[type[RuntimeConfig]] = RuntimeConfig
     declarations: ClassVar[list[Declaration]] = []
     capabilities: ClassVar[list[str]] = []
+    #: At shutdown, run the samples and queries already queued (a recorder writes its backlog)
+    #: instead of dropping them (everything else: a stale backlog must not act after SIGTERM).
+    drain_on_stop: ClassVar[bool] = False
 
     @abstractmethod
     def run(self, ctx: ServiceContext) -> None:
         """Declare handlers on ``ctx``. Must return promptly; work happens in the handlers."""
 
     def stop(self) -> None:  # noqa: B027  (optional hook)
-        """Release resources the service owns itself; called once, before the bus closes."""
+        """Release resources the service owns itself; called once, after the bus stopped
+        delivering (:meth:`Bus.quiesce`: no handler runs any more) and before it closes."""
 
 
 def start(service: Service, cfg: RuntimeConfig, bus: Bus, registry: Registry) -> ServiceContext:
@@ -184,6 +188,7 @@ def main(service_class: type[Service], argv: Sequence[str] | None = None) -> int
         while not stop.wait(0.5):
             pass
         ctx.state = health_pb2.SERVICE_STATE_STOPPING
+        bus.quiesce(drop_pending=not service.drain_on_stop)
         service.stop()
     finally:
         bus.close()

@@ -5,7 +5,7 @@
 | ``ltodo/sim/scenario`` | queryable | load (or, with an empty name, reload) a scenario by name and seed |
 | ``ltodo/sim/capture`` | queryable | render the overhead camera: RGB8, DEPTH32F (m), SEG32 + CameraModel |
 | ``ltodo/sim/ground_truth`` | queryable | centrelines, pixels, visibility, crossings, knot types |
-| ``ltodo/sim/step`` | queryable | lockstep only: advance physics by ``steps`` fixed steps |
+| ``ltodo/sim/step`` | queryable | lockstep only: advance ``steps`` fixed steps (after a motion, if named) |
 | ``ltodo/sim/clock``, ``ltodo/sim/robot_state`` | publishers | after every advance of physics |
 | ``ltodo/executor/setpoint`` | subscriber | joint setpoints; in lockstep each advances one control period |
 | ``JointSetpoint.grippers`` | on the setpoints | OPEN / PINCH / CAGE at the tool point, before the setpoint |
@@ -14,13 +14,21 @@ In lockstep mode (the default) physics advances only on step requests and setpoi
 is deterministic whatever the machine's speed; otherwise a thread runs physics at wall-clock pace.
 pybullet is not thread-safe and the bus runs each declaration's handler on its own thread: every
 handler holds the one world lock.
+
+The executor streams setpoints at wall-clock pace whatever the simulator's speed, so on a busy
+machine the simulator can run behind it: the executor's ``MotionResult`` may arrive while setpoints
+are still queued here. The clock says which setpoints have been taken (``last_command_id``,
+``setpoints_taken``), and a step request can wait for a motion's last one (``after_command_id``,
+``after_setpoints``), so a capture or a measurement after a motion sees the motion done.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, sim_pb2
@@ -37,6 +45,9 @@ from services.simulator.world.truth import GroundTruth
 log = logging.getLogger(__name__)
 
 MAX_STEPS_PER_REQUEST = 25_000  # 100 s at 250 Hz: longer requests would block the bus for minutes
+DEFAULT_WAIT = 10.0  # s, a step request's wait for setpoints when it names none
+MAX_WAIT = 600.0  # s, longest wait a step request may ask for
+KEPT_COMMANDS = 64  # setpoint counts kept for this many recent commands
 E = common_pb2
 
 
@@ -134,6 +145,9 @@ class Simulator(Service):
         self._seq = 0
         self._rtf = 0.0
         self.loaded = threading.Event()
+        self._taken: OrderedDict[int, int] = OrderedDict()  # command id -> setpoints taken
+        self._last_command = 0
+        self._setpoint_taken = threading.Condition(self.lock)
 
     # --- setup ----------------------------------------------------------------------------------
     def run(self, ctx: ServiceContext) -> None:
@@ -211,7 +225,13 @@ class Simulator(Service):
         return int(round(self.world.steps * 1e9 / self.cfg.physics_rate))
 
     def _clock(self) -> sim_pb2.SimClock:
-        return sim_pb2.SimClock(sim_time_ns=self._sim_ns(), step=self.world.steps, real_time_factor=self._rtf)
+        return sim_pb2.SimClock(
+            sim_time_ns=self._sim_ns(),
+            step=self.world.steps,
+            real_time_factor=self._rtf,
+            last_command_id=self._last_command,
+            setpoints_taken=self._taken.get(self._last_command, 0),
+        )
 
     def _advance(self, steps: int) -> None:
         """Step physics (lock held) and publish the clock and the robot state."""
@@ -313,7 +333,24 @@ class Simulator(Service):
                 E.ERROR_CODE_MALFORMED,
                 f"at most {MAX_STEPS_PER_REQUEST} steps per request, got {req.steps}",
             )
+        wait = req.wait_timeout or DEFAULT_WAIT
+        if not math.isfinite(wait):
+            return error_reply(sim_pb2.StepReply, E.ERROR_CODE_NOT_FINITE, f"wait_timeout is {wait}")
+        if not 0 < wait <= MAX_WAIT:
+            msg = f"wait_timeout must be in (0, {MAX_WAIT}] s, got {wait}"
+            return error_reply(sim_pb2.StepReply, E.ERROR_CODE_MALFORMED, msg)
         with self.lock:
+            if req.after_command_id:
+                ready = self._setpoint_taken.wait_for(
+                    lambda: self._taken.get(req.after_command_id, 0) >= req.after_setpoints, timeout=wait
+                )
+                if not ready:
+                    return error_reply(
+                        sim_pb2.StepReply,
+                        E.ERROR_CODE_TIMEOUT,
+                        f"took {self._taken.get(req.after_command_id, 0)} of {req.after_setpoints} setpoints "
+                        f"of command {req.after_command_id} in {wait} s",
+                    )
             if req.steps:
                 self._advance(req.steps)
             return sim_pb2.StepReply(clock=self._clock())
@@ -323,18 +360,30 @@ class Simulator(Service):
 
         Gripper commands ride on the setpoints (not on their own key) because Zenoh does not keep
         order across keys: a pinch must happen before the pull that follows it."""
-        for command in msg.grippers:
-            self.on_gripper(command, _key)
         left = list(msg.left_position.values) or None
         right = list(msg.right_position.values) or None
         with self.lock:
+            if self.world is None:  # stopped
+                return
+            for command in msg.grippers:
+                self.on_gripper(command, _key)
             try:
                 self.world.set_joint_targets(left, right)
             except ValueError as exc:
                 log.warning("setpoint %d of command %d ignored: %s", msg.index, msg.command_id, exc)
-                return
-            if self.cfg.lockstep:
-                self._advance(self.substeps)
+            else:
+                if self.cfg.lockstep:
+                    self._advance(self.substeps)
+            finally:
+                self._count_taken(msg.command_id)
+
+    def _count_taken(self, command_id: int) -> None:
+        """One more setpoint of ``command_id`` taken (lock held); wakes step requests waiting on it."""
+        self._taken[command_id] = self._taken.pop(command_id, 0) + 1
+        while len(self._taken) > KEPT_COMMANDS:
+            self._taken.popitem(last=False)
+        self._last_command = command_id
+        self._setpoint_taken.notify_all()
 
     def on_gripper(self, msg: motion_pb2.GripperCommand, _key: str) -> None:
         arms = {

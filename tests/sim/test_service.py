@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -152,6 +155,72 @@ def test_gripper_command_rides_on_a_setpoint_and_closes_on_nothing_at_home(sim):
     assert "left" not in service.world.grasps  # nothing within reach of the tool point at home
     after = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step
     assert after == before + service.substeps  # the setpoint itself still advanced physics
+
+
+def _setpoints(service, command_id: int, n: int) -> list[motion_pb2.JointSetpoint]:
+    left = service.world.robot_state()["left"]["position"]
+    out = []
+    for i in range(n):
+        sp = motion_pb2.JointSetpoint(command_id=command_id, index=i)
+        sp.left_position.values.extend(left.tolist())
+        out.append(sp)
+    return out
+
+
+def test_step_after_a_motion_waits_for_its_last_setpoint(sim):
+    service, bus, _ = sim
+    pub = bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint)
+    stream = _setpoints(service, 21, 12)
+    for sp in stream[:4]:
+        pub.put(sp)
+    clock = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock
+    assert (clock.last_command_id, clock.setpoints_taken) == (21, 4)
+
+    def late() -> None:  # the rest of the stream arrives while the step request waits
+        time.sleep(0.3)
+        for sp in stream[4:]:
+            pub.put(sp)
+
+    t = threading.Thread(target=late)
+    t.start()
+    t0 = time.monotonic()
+    req = sim_pb2.StepRequest(steps=5, after_command_id=21, after_setpoints=12, wait_timeout=30)
+    reply = q(bus, "ltodo/sim/step", req, sim_pb2.StepReply)
+    waited = time.monotonic() - t0
+    t.join()
+    assert not reply.error.code, reply.error.message
+    assert waited >= 0.25  # it did wait for the late setpoints
+    assert (reply.clock.last_command_id, reply.clock.setpoints_taken) == (21, 12)
+    assert reply.clock.step == clock.step + 8 * service.substeps + 5  # the rest, then the 5 asked for
+
+
+def test_step_after_a_motion_times_out_without_stepping(sim):
+    service, bus, _ = sim
+    pub = bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint)
+    for sp in _setpoints(service, 22, 3):
+        pub.put(sp)
+    before = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step
+    req = sim_pb2.StepRequest(steps=5, after_command_id=22, after_setpoints=4, wait_timeout=0.2)
+    reply = q(bus, "ltodo/sim/step", req, sim_pb2.StepReply)
+    assert reply.error.code == common_pb2.ERROR_CODE_TIMEOUT
+    assert "3 of 4 setpoints of command 22" in reply.error.message
+    assert q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step == before
+
+
+@pytest.mark.parametrize(
+    ("wait", "code"),
+    [
+        (float("nan"), common_pb2.ERROR_CODE_NOT_FINITE),
+        (-1.0, common_pb2.ERROR_CODE_MALFORMED),
+        (1e6, common_pb2.ERROR_CODE_MALFORMED),
+    ],
+)
+def test_a_bad_wait_is_refused(sim, wait, code):
+    _service, bus, _ = sim
+    before = q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step
+    req = sim_pb2.StepRequest(steps=5, after_command_id=1, after_setpoints=1, wait_timeout=wait)
+    assert q(bus, "ltodo/sim/step", req, sim_pb2.StepReply).error.code == code
+    assert q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step == before
 
 
 def test_too_many_steps_is_refused(sim):
