@@ -20,7 +20,10 @@ STEP_LIMIT. The appendix's failure modes, and what each step does about them:
 
 - *retracing a loop*: a detected retrace first backtracks (up to ``max_backtracks`` times) to the
   step where it began and takes the second-best heatmap peak there instead: the usual cause is a
-  wrong turn at a crossing, and the other strand is then the second peak;
+  wrong turn at a crossing, and the other strand is then the second peak; a trace that still
+  retraces may have set off along the strand its tip lies on (a tip on a crossing), so every
+  other way out of the start is traced too, and one that ends (or, failing that, the longest)
+  is kept;
 - *stepping onto a parallel cable*: the heatmap is weighted by the start cable's colours (several,
   for a banded cable: :meth:`~ltodo.perception.mask.ColourMatch.along`), and a given endpoint
   stops the trace only when it lies on the trace's line and the network does not see its own
@@ -425,18 +428,22 @@ class LearnedTracer:
             return TraceResult(init.path, init.confidence, init.termination, self.name)
         alts = {**self._init_alts(ctx, path), **alts}
         extra = self._start_candidates(ctx, path)
-        if term == Termination.ENDPOINT and arc_length(np.asarray(path))[-1] < p.min_length and extra:
-            # An end this close is not plausible for a cable: the first step went along another
-            # strand that ends nearby (the tip touches it). Take the longest other way out that
-            # ends somewhere too, if any is longer.
+        implausible = term == Termination.ENDPOINT and arc_length(np.asarray(path))[-1] < p.min_length
+        if extra and (implausible or term == Termination.RETRACE):
+            # Either an end this close, which is not plausible for a cable, or a trace that ran
+            # back onto itself: the first step may have gone along the strand the tip lies on
+            # (the tip touches another strand, or lies on a crossing). Trace every other way out
+            # of the start and keep the best: one that ends (at an end or the border) over one
+            # that retraces, the longer of two alike.
+            def rank(t: Termination, pts: list) -> tuple[bool, float]:
+                return t in (Termination.ENDPOINT, Termination.EDGE), float(arc_length(np.asarray(pts))[-1])
+
+            best = rank(term, path)
             for _, _, a in sorted(extra, key=lambda t: -t[0]):
                 sub, sconf = [path[0], a], [conf[0], 0.5]
                 t2, alts2, _ = self._extend(dataclasses.replace(ctx, first=2), sub, sconf, limit)
-                if arc_length(np.asarray(sub))[-1] > arc_length(np.asarray(path))[-1] and t2 in (
-                    Termination.ENDPOINT,
-                    Termination.EDGE,
-                ):
-                    path, conf, term, alts = sub, sconf, t2, alts2
+                if (r2 := rank(t2, sub)) > best:
+                    path, conf, term, alts, best = sub, sconf, t2, alts2, r2
             extra = []
         for _ in range(p.max_repairs):
             repaired = self._repair(ctx, path, conf, alts, limit, extra)
@@ -498,8 +505,11 @@ class LearnedTracer:
         dense = resample(np.asarray(path), 2.0)
         out: list = []
         for r in sorted({float(self.cfg.step_px), max(float(self.cfg.step_px), 2.0 * ctx.width)}):
+            # The way the trace left the start: its first stretch only (a trace that comes back
+            # past the start later, e.g. one that retraces, does not close the other ways out).
+            went = dense[: int(np.ceil((r + 2 * ctx.width) / 2.0)) + 1]
             for a in self._ring_exits(ctx, r):
-                if np.sqrt(((dense - a) ** 2).sum(1)).min() < ctx.width:
+                if np.sqrt(((went - a) ** 2).sum(1)).min() < ctx.width:
                     continue  # the way the trace went
                 u = (a - ctx.s0) / r
                 if any(float(u @ ((b - ctx.s0) / np.linalg.norm(b - ctx.s0))) > 0.94 for _, _, b in out):
