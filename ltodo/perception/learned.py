@@ -433,10 +433,11 @@ class LearnedTracer:
             # Either an end this close, which is not plausible for a cable, or a trace that ran
             # back onto itself: the first step may have gone along the strand the tip lies on
             # (the tip touches another strand, or lies on a crossing). Trace every other way out
-            # of the start and keep the best: one that ends (at an end or the border) over one
-            # that retraces, the longer of two alike.
+            # of the start and keep the best: one that ends (at an end or the border) no sooner
+            # than plausible over one that does not, the longer of two alike.
             def rank(t: Termination, pts: list) -> tuple[bool, float]:
-                return t in (Termination.ENDPOINT, Termination.EDGE), float(arc_length(np.asarray(pts))[-1])
+                length = float(arc_length(np.asarray(pts))[-1])
+                return t in (Termination.ENDPOINT, Termination.EDGE) and length >= p.min_length, length
 
             best = rank(term, path)
             for _, _, a in sorted(extra, key=lambda t: -t[0]):

@@ -311,10 +311,10 @@ def test_a_trace_ending_implausibly_soon_takes_the_starts_longer_way_out():
 
 def _tip_on_a_strand():
     """A tip lying on a long strand (y = 60, x 10..390) with the body going down from (200, 60)
-    to (200, 150): the image, its mask and the tip."""
-    rgb = np.full((170, 400, 3), 90, np.uint8)
+    to (200, 300): the image, its mask and the tip."""
+    rgb = np.full((320, 400, 3), 90, np.uint8)
     rgb[57:64, 10:390] = (230, 200, 40)
-    rgb[60:152, 197:204] = (230, 200, 40)
+    rgb[60:302, 197:204] = (230, 200, 40)
     return rgb, (rgb != 90).any(-1), np.array([200.0, 60.0])
 
 
@@ -327,20 +327,20 @@ def test_start_candidates_ignore_where_the_trace_comes_back_later():
     rgb, mask, s0 = _tip_on_a_strand()
     right = [s0 + [16.0 * i, 0.0] for i in range(6)]
     back_up = [np.array([200.0, 60.0 + 16.0 * i]) for i in range(5, 0, -1)]
-    ctx = _Ctx(np.zeros((2, 170, 400), np.float32), mask, ColourMatch(rgb, None), 7.0, s0, None, 4)
+    ctx = _Ctx(np.zeros((2, 320, 400), np.float32), mask, ColourMatch(rgb, None), 7.0, s0, None, 4)
     cands = LearnedTracer(_Blind(), TracerConfig())._start_candidates(ctx, right + back_up)
     assert any(abs(a[0] - 200.0) < 3 and a[1] > 70 for _, _, a in cands), cands
 
 
 def test_a_retracing_trace_takes_the_starts_way_out_that_ends(monkeypatch):
     """The first steps go right along the strand the tip lies on and the trace retraces; of the
-    other ways out (left: retraces too; down the body: ends), the one that ends is kept. A trace
-    that ends well is never replaced."""
+    other ways out (left: retraces too; down the body: ends, 240 px on), the one that ends is
+    kept. A trace that ends well is never replaced."""
     from ltodo.perception import learned
     from ltodo.perception.trace import TraceResult
 
     rgb, mask, s0 = _tip_on_a_strand()
-    ends = np.array([[200.0, 150.0]])
+    ends = np.array([[200.0, 300.0]])
     tracer = LearnedTracer(_Blind(), TracerConfig())
 
     class RightAlongTheStrand:  # the analytic first steps, scripted: they set off right
@@ -357,7 +357,7 @@ def test_a_retracing_trace_takes_the_starts_way_out_that_ends(monkeypatch):
     def scripted(ctx_, sub, sconf, limit, rejoin=None):
         last, d = np.asarray(sub[-1]), np.asarray(sub[-1]) - np.asarray(sub[-2])
         kind = "main" if len(sub) > 2 else ("down" if d[1] > abs(d[0]) else "side")
-        n = {"main": 12, "down": int((150.0 - last[1]) // 16), "side": 6}[kind]
+        n = {"main": 12, "down": int((300.0 - last[1]) // 16), "side": 6}[kind]
         for i in range(1, n + 1):
             sub.append(last + (d / np.linalg.norm(d)) * 16.0 * i)
             sconf.append(0.5)
@@ -367,7 +367,7 @@ def test_a_retracing_trace_takes_the_starts_way_out_that_ends(monkeypatch):
     tracer._extend = scripted
     r = tracer.trace(rgb, s0, endpoints=ends, mask=mask)
     assert r.termination == Termination.ENDPOINT
-    assert abs(r.path[-1][0] - 200.0) < 3 and r.path[-1][1] > 130, r.path[-1]
+    assert abs(r.path[-1][0] - 200.0) < 3 and r.path[-1][1] > 280, r.path[-1]
     outcome["main"] = Termination.EDGE  # the first way out ends: nothing else is tried
     r = tracer.trace(rgb, s0, endpoints=ends, mask=mask)
     assert r.termination == Termination.EDGE and abs(r.path[-1][1] - 60.0) < 3, r.path[-1]
