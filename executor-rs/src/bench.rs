@@ -43,6 +43,10 @@ pub struct BenchArgs {
     /// Router endpoint for the Zenoh run, e.g. tcp/127.0.0.1:7447.
     #[arg(long)]
     pub connect: Option<String>,
+    /// Length of the machine check before the jitter runs, seconds (0: skip it): a thread set up
+    /// like the loop's that only reads the clock, timing how long the CPU is taken from it.
+    #[arg(long, default_value_t = 10.0)]
+    pub check_seconds: f64,
 }
 
 /// Summary of a sample of durations, microseconds.
@@ -121,6 +125,96 @@ pub struct JitterResult {
     pub run_wait_ms: Option<f64>,
 }
 
+/// What the machine check saw: gaps between consecutive clock reads of a thread that never
+/// sleeps, at the loop's priority. Such a thread is only ever kept from running by interrupts, by
+/// kernel code that does not yield (a kernel built without preemption), or by the hypervisor (a
+/// vCPU that is not running; a nested guest is not even told, so that part need not show as
+/// steal). A setpoint loop on the same machine is late by at least as much, whatever it does.
+#[derive(Debug, Clone, Serialize)]
+pub struct CpuGaps {
+    /// Time spent spinning (the check sleeps a quarter of the time), s.
+    pub seconds: f64,
+    /// Gaps longer than 100 µs.
+    pub over_100us: usize,
+    /// Gaps longer than 1 ms.
+    pub over_1ms: usize,
+    /// Sum of the gaps longer than 100 µs, ms.
+    pub total_ms: f64,
+    /// Longest gap, µs.
+    pub max_us: f64,
+    /// Kernel preemption model, from `uname -v` and the kernel command line.
+    pub kernel_preemption: String,
+}
+
+/// The kernel's preemption model as far as an unprivileged reader can tell: `PREEMPT_RT`,
+/// `PREEMPT` (full), or `PREEMPT_DYNAMIC` with the mode the command line chose, if any.
+fn kernel_preemption() -> String {
+    let version = std::fs::read_to_string("/proc/sys/kernel/version").unwrap_or_default();
+    let cmdline = std::fs::read_to_string("/proc/cmdline").unwrap_or_default();
+    let chosen = cmdline
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("preempt="))
+        .map(str::to_string);
+    if version.contains("PREEMPT_RT") {
+        "PREEMPT_RT".to_string()
+    } else if version.contains("PREEMPT_DYNAMIC") {
+        match chosen {
+            Some(mode) => format!("PREEMPT_DYNAMIC, preempt={mode}"),
+            None => "PREEMPT_DYNAMIC, the build's default mode (no preempt= given)".to_string(),
+        }
+    } else if version.contains("PREEMPT") {
+        "PREEMPT (full)".to_string()
+    } else {
+        "none or voluntary (no PREEMPT in the version)".to_string()
+    }
+}
+
+/// One spin of the machine check.
+const CHECK_SPIN: Duration = Duration::from_millis(3);
+
+/// Spins for three quarters of `seconds` on a thread set up like the loop's, recording every gap
+/// over 100 µs.
+fn machine_check(seconds: f64) -> CpuGaps {
+    let (gaps, spun) = std::thread::scope(|scope| {
+        std::thread::Builder::new()
+            .name("bench-check".to_string())
+            .spawn_scoped(scope, || {
+                let _rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
+                let mut gaps = Vec::new();
+                let end = Instant::now() + Duration::from_secs_f64(seconds);
+                let mut spun = Duration::ZERO;
+                // Spin 3 ms, sleep 1 ms: a real-time thread that never sleeps is throttled by
+                // the kernel (sched_rt_runtime_us, 50 ms in every second by default), which is
+                // not what is measured here; only gaps inside the spins count.
+                while Instant::now() < end {
+                    let start = Instant::now();
+                    let mut last = start;
+                    while last - start < CHECK_SPIN {
+                        let now = Instant::now();
+                        if now - last > Duration::from_micros(100) {
+                            gaps.push((now - last).as_secs_f64() * 1e6);
+                        }
+                        last = now;
+                    }
+                    spun += last - start;
+                    std::thread::sleep(CHECK_SPIN / 3);
+                }
+                (gaps, spun.as_secs_f64())
+            })
+            .expect("spawn the check thread")
+            .join()
+            .expect("the check thread does not panic")
+    });
+    CpuGaps {
+        seconds: spun,
+        over_100us: gaps.len(),
+        over_1ms: gaps.iter().filter(|g| **g > 1000.0).count(),
+        total_ms: gaps.iter().sum::<f64>() / 1e3,
+        max_us: gaps.iter().copied().fold(0.0, f64::max),
+        kernel_preemption: kernel_preemption(),
+    }
+}
+
 /// Run-queue wait of the calling thread so far, ns (the second field of Linux's
 /// `/proc/thread-self/schedstat`).
 fn run_wait_ns() -> Option<u64> {
@@ -152,6 +246,8 @@ pub struct BenchReport {
     pub realtime: crate::rt::RtStatus,
     /// Real-time setup of the planning thread (as the node's command thread).
     pub planning_realtime: crate::rt::RtStatus,
+    /// The machine check before the jitter runs (`None`: skipped).
+    pub check: Option<CpuGaps>,
 }
 
 /// Small deterministic generator (SplitMix64), so runs are comparable.
@@ -493,6 +589,15 @@ fn markdown(report: &BenchReport) -> String {
                 .map_or_else(|| "-".to_string(), |v| format!("{v:.2}"))
         ));
     }
+    if let Some(c) = &report.check {
+        md.push_str(&format!(
+            "\nMachine check before the jitter runs: a thread set up like the loop's that only reads the clock, in {:.1} s of \
+             3 ms spins, was kept from running {} times for over 100 us ({} over 1 ms, longest {:.0} us, {:.1} ms in all). Those gaps are \
+             interrupts, kernel code that does not yield, or the hypervisor: no setpoint loop on this machine can be more punctual. \
+             Kernel preemption: {}.\n",
+            c.seconds, c.over_100us, c.over_1ms, c.max_us, c.total_ms, c.kernel_preemption
+        ));
+    }
     md
 }
 
@@ -504,10 +609,13 @@ pub fn main(args: &BenchArgs) -> ExitCode {
         && args.seconds > 0.0
         && args.spin_margin_us.is_finite()
         && args.spin_margin_us >= 0.0
-        && args.spin_margin_us < args.period_ms * 1e3)
+        && args.spin_margin_us < args.period_ms * 1e3
+        && args.check_seconds.is_finite()
+        && args.check_seconds >= 0.0)
     {
         eprintln!(
-            "executor-rs bench: --period-ms must be >= 0.5, --seconds > 0 and --spin-margin-us in [0, period)"
+            "executor-rs bench: --period-ms must be >= 0.5, --seconds > 0, --spin-margin-us in [0, period) \
+             and --check-seconds >= 0"
         );
         return ExitCode::from(crate::cli::EXIT_BAD_INPUT);
     }
@@ -526,6 +634,7 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     });
     let motion = hold_motion(args.seconds, dt);
     let spin_margin = Duration::from_secs_f64(args.spin_margin_us / 1e6);
+    let check = (args.check_seconds > 0.0).then(|| machine_check(args.check_seconds));
     let (null, realtime) = jitter_run("null", &motion, period, spin_margin, |_| {});
     let mut jitter = vec![null];
     if args.zenoh {
@@ -545,6 +654,7 @@ pub fn main(args: &BenchArgs) -> ExitCode {
         jitter,
         realtime,
         planning_realtime: planning_rt,
+        check,
     };
     eprintln!("{}", markdown(&report));
     match serde_json::to_string_pretty(&report) {

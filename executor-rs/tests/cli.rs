@@ -180,3 +180,35 @@ fn run_without_a_router_fails_cleanly() {
     assert_eq!(output.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&output.stderr).contains("Zenoh"));
 }
+
+#[test]
+fn bench_reports_the_machine_check_and_refuses_a_bad_length() {
+    let bad = Command::new(env!("CARGO_BIN_EXE_executor-rs"))
+        .args(["bench", "--check-seconds=-1"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--check-seconds"));
+    let out = Command::new(env!("CARGO_BIN_EXE_executor-rs"))
+        .args(["bench", "--samples", "1", "--seconds", "0.2"])
+        .args(["--check-seconds", "0.4"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let check = &json["check"];
+    let spun = check["seconds"].as_f64().unwrap();
+    assert!((0.2..=0.4).contains(&spun), "{spun}"); // three quarters spinning, a quarter asleep
+    let (over_100us, over_1ms) = (
+        check["over_100us"].as_u64().unwrap(),
+        check["over_1ms"].as_u64().unwrap(),
+    );
+    assert!(over_1ms <= over_100us);
+    assert!(check["total_ms"].as_f64().unwrap() * 1e3 >= check["max_us"].as_f64().unwrap() - 1e-6);
+    assert!(!check["kernel_preemption"].as_str().unwrap().is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Machine check before the jitter runs"));
+}
