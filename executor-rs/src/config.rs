@@ -314,9 +314,14 @@ mod tests {
         move |k| map.get(k).cloned()
     }
 
+    /// The configuration from these environment variables alone (no flags).
+    fn from_env(pairs: &[(&str, &str)]) -> Result<NodeConfig, ConfigError> {
+        NodeConfig::resolve(env(pairs), &Overrides::default())
+    }
+
     #[test]
     fn defaults() {
-        let config = NodeConfig::resolve(env(&[]), &Overrides::default()).unwrap();
+        let config = from_env(&[]).unwrap();
         assert_eq!(config.connect, vec![DEFAULT_CONNECT]);
         assert_eq!(config.control_period_ms, 4.0);
         assert_eq!(config.instance, format!("executor-{}", std::process::id()));
@@ -354,11 +359,7 @@ mod tests {
 
     #[test]
     fn bad_values_name_their_source() {
-        let err = NodeConfig::resolve(
-            env(&[("LTODO_CONTROL_PERIOD_MS", "fast")]),
-            &Overrides::default(),
-        )
-        .unwrap_err();
+        let err = from_env(&[("LTODO_CONTROL_PERIOD_MS", "fast")]).unwrap_err();
         assert_eq!(err.source_name, "LTODO_CONTROL_PERIOD_MS");
         let flags = Overrides {
             control_period_ms: Some(0.0),
@@ -380,20 +381,16 @@ mod tests {
 
     #[test]
     fn spin_margin_is_checked_against_the_period() {
-        let config = NodeConfig::resolve(env(&[]), &Overrides::default()).unwrap();
-        assert_eq!(config.spin_margin(), crate::stream::SPIN_MARGIN);
-        let config = NodeConfig::resolve(
-            env(&[("LTODO_SPIN_MARGIN_US", "250")]),
-            &Overrides::default(),
-        )
-        .unwrap();
+        assert_eq!(
+            from_env(&[]).unwrap().spin_margin(),
+            crate::stream::SPIN_MARGIN
+        );
+        let config = from_env(&[("LTODO_SPIN_MARGIN_US", "250")]).unwrap();
         assert_eq!(config.spin_margin(), Duration::from_micros(250));
-        let err = NodeConfig::resolve(
-            env(&[("LTODO_SPIN_MARGIN_US", "-1")]),
-            &Overrides::default(),
-        )
-        .unwrap_err();
-        assert_eq!(err.source_name, "LTODO_SPIN_MARGIN_US");
+        for bad in ["-1", "nan"] {
+            let err = from_env(&[("LTODO_SPIN_MARGIN_US", bad)]).unwrap_err();
+            assert_eq!(err.source_name, "LTODO_SPIN_MARGIN_US", "{bad}");
+        }
         // A margin that fits 4 ms but not the 0.5 ms period given with it is refused.
         let flags = Overrides {
             control_period_ms: Some(0.5),
@@ -407,11 +404,5 @@ mod tests {
             "{}",
             err.message
         );
-        let err = NodeConfig::resolve(
-            env(&[("LTODO_SPIN_MARGIN_US", "nan")]),
-            &Overrides::default(),
-        )
-        .unwrap_err();
-        assert_eq!(err.source_name, "LTODO_SPIN_MARGIN_US");
     }
 }
