@@ -2,7 +2,8 @@
 
 Runs ``executor-rs bench`` (Ruckig + IK + collision check per primitive on random reachable
 inputs, whole primitive and per segment, on a thread set up like the node's planning thread; the
-real-time loop, set up like the node's, into a null sink and into Zenoh, 60 s each by default,
+real-time loop, set up like the node's, into a null sink (one thread, then with the helper
+thread of ``stream_paired``) and into Zenoh (as the node streams: paired), 60 s each by default,
 after a machine check: how often a thread at the loop's priority that only reads the clock is
 kept from running) and writes its markdown tables to BENCHMARKS.md. Targets (issue 6): planning
 well under one control period per segment; jitter p99 under 10 % of the period.

@@ -43,6 +43,10 @@ pub struct BenchArgs {
     /// Router endpoint for the Zenoh run, e.g. tcp/127.0.0.1:7447.
     #[arg(long)]
     pub connect: Option<String>,
+    /// Stream the Zenoh run with the helper thread, as the node does by default (the null sink
+    /// is measured both ways).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub paired_loop: bool,
     /// Length of the machine check before the jitter runs, seconds (0: skip it): a thread set up
     /// like the loop's that only reads the clock, timing how long the CPU is taken from it.
     #[arg(long, default_value_t = 10.0)]
@@ -106,6 +110,10 @@ pub struct PlanningResult {
 pub struct JitterResult {
     /// `null` or `zenoh`.
     pub sink: String,
+    /// Streamed with the helper thread ([`crate::stream::stream_paired`]).
+    pub paired: bool,
+    /// Setpoints the helper published because it was at their deadline first.
+    pub by_helper: u32,
     /// Setpoints published.
     pub setpoints: usize,
     /// Period jitter.
@@ -421,7 +429,7 @@ fn hold_motion(seconds: f64, dt: f64) -> Motion {
 }
 
 struct TimingSink<F: Fn(Vec<u8>)> {
-    times: RefCell<Vec<Instant>>,
+    times: std::sync::Mutex<Vec<Instant>>,
     forward: F,
 }
 
@@ -431,17 +439,22 @@ impl<F: Fn(Vec<u8>)> SetpointSink for TimingSink<F> {
         bytes
     }
     fn publish(&self, payload: Vec<u8>) {
-        self.times.borrow_mut().push(Instant::now());
+        // Pre-allocated; taken by one thread at a time (the streaming thread or its helper).
+        self.times
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(Instant::now());
         (self.forward)(payload);
     }
 }
 
 /// Streams `motion` on a fresh thread with the node's real-time setup, timing every publication.
-fn jitter_run<F: Fn(Vec<u8>) + Send>(
+fn jitter_run<F: Fn(Vec<u8>) + Send + Sync>(
     name: &str,
     motion: &Motion,
     period: Duration,
     spin_margin: Duration,
+    paired: bool,
     forward: F,
 ) -> (JitterResult, crate::rt::RtStatus) {
     let steal_before = steal_ms();
@@ -452,7 +465,7 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
                 let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
                 let wait_before = run_wait_ns();
                 let sink = TimingSink {
-                    times: RefCell::new(Vec::with_capacity(motion.plan.setpoints.len())),
+                    times: std::sync::Mutex::new(Vec::with_capacity(motion.plan.setpoints.len())),
                     forward,
                 };
                 let params = StreamParams {
@@ -460,11 +473,16 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
                     stop_limits: scaled_robot_limits(1.0),
                     spin_margin,
                 };
-                let report = stream(motion, &sink, &Interrupt::default(), &params);
+                let report = if paired {
+                    crate::stream::stream_paired(motion, &sink, &Interrupt::default(), &params)
+                } else {
+                    stream(motion, &sink, &Interrupt::default(), &params)
+                };
                 let wait = wait_before
                     .zip(run_wait_ns())
                     .map(|(a, b)| b.saturating_sub(a) as f64 / 1e6);
-                (sink.times.into_inner(), report, rt, wait)
+                let times = sink.times.into_inner().unwrap_or_else(|p| p.into_inner());
+                (times, report, rt, wait)
             })
             .expect("spawn the bench thread")
             .join()
@@ -478,6 +496,8 @@ fn jitter_run<F: Fn(Vec<u8>) + Send>(
     (
         JitterResult {
             sink: name.to_string(),
+            paired,
+            by_helper: report.helper_published,
             setpoints: times.len(),
             over_1ms: jitter.iter().filter(|j| **j > 1000.0).count(),
             steal_ms: steal_before.zip(steal_ms()).map(|(a, b)| b - a),
@@ -530,9 +550,16 @@ fn zenoh_run(
         publisher
     });
     let tx = crate::node::Handoff::new(tx, drain.thread().clone());
-    let (result, _) = jitter_run("zenoh", motion, period, spin_margin, |bytes| {
-        let _ = tx.try_send(bytes);
-    });
+    let (result, _) = jitter_run(
+        "zenoh",
+        motion,
+        period,
+        spin_margin,
+        args.paired_loop,
+        |bytes| {
+            let _ = tx.try_send(bytes);
+        },
+    );
     drop(tx);
     let publisher = drain
         .join()
@@ -567,7 +594,7 @@ fn markdown(report: &BenchReport) -> String {
     }
     md.push_str(&format!(
         "\nLoop jitter: |interval between publications - period| over {:.0} s per sink; loop thread: {}; spins the last {:.0} us before each deadline.\n\n\
-         | sink ({} ms period) | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | CPU steal during the run (ms) | loop thread's run-queue wait (ms) |\n|---|---|---|---|---|---|---|---|---|\n",
+         | sink ({} ms period) | loop | setpoints | jitter p50 (us) | jitter p99 (us) | jitter max (us) | max late (us) | intervals off by > 1 ms | published by the helper | CPU steal during the run (ms) | loop thread's run-queue wait (ms) |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         report.seconds,
         report.realtime.summary(),
         report.spin_margin_us,
@@ -575,14 +602,16 @@ fn markdown(report: &BenchReport) -> String {
     ));
     for j in &report.jitter {
         md.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} |\n",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} |\n",
             j.sink,
+            if j.paired { "paired" } else { "one thread" },
             j.setpoints,
             j.jitter.p50_us,
             j.jitter.p99_us,
             j.jitter.max_us,
             j.max_late_us,
             j.over_1ms,
+            j.by_helper,
             j.steal_ms
                 .map_or_else(|| "-".to_string(), |v| format!("{v:.0}")),
             j.run_wait_ms
@@ -593,8 +622,8 @@ fn markdown(report: &BenchReport) -> String {
         md.push_str(&format!(
             "\nMachine check before the jitter runs: a thread set up like the loop's that only reads the clock, in {:.1} s of \
              3 ms spins, was kept from running {} times for over 100 us ({} over 1 ms, longest {:.0} us, {:.1} ms in all). Those gaps are \
-             interrupts, kernel code that does not yield, or the hypervisor: no setpoint loop on this machine can be more punctual. \
-             Kernel preemption: {}.\n",
+             interrupts, kernel code that does not yield, or the hypervisor: no single thread on this machine can be more punctual \
+             (the paired loop's helper covers for a CPU that is taken away). Kernel preemption: {}.\n",
             c.seconds, c.over_100us, c.over_1ms, c.max_us, c.total_ms, c.kernel_preemption
         ));
     }
@@ -635,8 +664,10 @@ pub fn main(args: &BenchArgs) -> ExitCode {
     let motion = hold_motion(args.seconds, dt);
     let spin_margin = Duration::from_secs_f64(args.spin_margin_us / 1e6);
     let check = (args.check_seconds > 0.0).then(|| machine_check(args.check_seconds));
-    let (null, realtime) = jitter_run("null", &motion, period, spin_margin, |_| {});
-    let mut jitter = vec![null];
+    // The null sink both ways (one thread, and with the helper), Zenoh as the node streams.
+    let (null, realtime) = jitter_run("null", &motion, period, spin_margin, false, |_| {});
+    let (null_paired, _) = jitter_run("null", &motion, period, spin_margin, true, |_| {});
+    let mut jitter = vec![null, null_paired];
     if args.zenoh {
         match zenoh_run(args, &motion, period, spin_margin) {
             Ok(result) => jitter.push(result),

@@ -68,6 +68,10 @@ pub struct RunArgs {
     /// (default 300; 0 sleeps all the way).
     #[arg(long)]
     pub spin_margin_us: Option<f64>,
+    /// Stream with a helper thread on a second CPU that publishes a setpoint when it reaches the
+    /// deadline first (default true; false: one thread).
+    #[arg(long)]
+    pub paired_loop: Option<bool>,
     /// Instance name used in the status and liveliness keys.
     #[arg(long)]
     pub instance: Option<String>,
@@ -105,6 +109,7 @@ fn run(args: RunArgs) -> ExitCode {
         connect: args.connect,
         control_period_ms: args.control_period_ms,
         spin_margin_us: args.spin_margin_us,
+        paired_loop: args.paired_loop,
         instance: args.instance,
         registry: args.registry,
         urdf: args.urdf,
@@ -123,6 +128,7 @@ fn run(args: RunArgs) -> ExitCode {
         connect = ?config.connect,
         control_period_ms = config.control_period_ms,
         spin_margin_us = config.spin_margin_us,
+        paired_loop = config.paired_loop,
         instance = %config.instance,
         registry = %config
             .registry

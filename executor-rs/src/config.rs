@@ -60,6 +60,9 @@ pub struct NodeConfig {
     /// Microseconds before each deadline that the setpoint loop spins instead of sleeping
     /// (absorbs late wake-ups; costs that share of one core). Below the control period.
     pub spin_margin_us: f64,
+    /// Stream with a helper thread on a second CPU that publishes a setpoint when it reaches the
+    /// deadline first ([`crate::stream::stream_paired`]); off: one thread.
+    pub paired_loop: bool,
     /// Unique name of this process on the bus (in the status and liveliness keys).
     pub instance: String,
     /// Registry file to check against; `None` means the copy embedded at build time.
@@ -79,6 +82,7 @@ impl Default for NodeConfig {
             connect: vec![DEFAULT_CONNECT.to_string()],
             control_period_ms: DEFAULT_CONTROL_PERIOD_MS,
             spin_margin_us: crate::stream::SPIN_MARGIN.as_secs_f64() * 1e6,
+            paired_loop: true,
             instance: format!("executor-{}", std::process::id()),
             registry: None,
             urdf: None,
@@ -97,6 +101,8 @@ pub struct Overrides {
     pub control_period_ms: Option<f64>,
     /// `--spin-margin-us`.
     pub spin_margin_us: Option<f64>,
+    /// `--paired-loop`.
+    pub paired_loop: Option<bool>,
     /// `--instance`.
     pub instance: Option<String>,
     /// `--registry`.
@@ -168,6 +174,18 @@ impl NodeConfig {
                 )
             })?;
         }
+        if let Some(value) = env("LTODO_PAIRED_LOOP") {
+            config.paired_loop = match value.trim() {
+                "1" | "true" | "yes" | "on" => true,
+                "0" | "false" | "no" | "off" => false,
+                _ => {
+                    return Err(error(
+                        "LTODO_PAIRED_LOOP",
+                        format!("`{value}` is not a yes or no (1/0, true/false)"),
+                    ))
+                }
+            };
+        }
         if let Some(value) = env("LTODO_INSTANCE") {
             config.instance = value;
             config.check_instance("LTODO_INSTANCE")?;
@@ -205,6 +223,9 @@ impl NodeConfig {
         if let Some(value) = overrides.control_period_ms {
             config.control_period_ms = value;
             config.check_period("--control-period-ms")?;
+        }
+        if let Some(value) = overrides.paired_loop {
+            config.paired_loop = value;
         }
         if let Some(value) = overrides.spin_margin_us {
             config.spin_margin_us = value;
@@ -377,6 +398,20 @@ mod tests {
                 .source_name,
             "--instance"
         );
+    }
+
+    #[test]
+    fn the_paired_loop_is_on_by_default_and_can_be_turned_off() {
+        assert!(from_env(&[]).unwrap().paired_loop);
+        assert!(!from_env(&[("LTODO_PAIRED_LOOP", "0")]).unwrap().paired_loop);
+        let flags = Overrides {
+            paired_loop: Some(true),
+            ..Overrides::default()
+        };
+        let config = NodeConfig::resolve(env(&[("LTODO_PAIRED_LOOP", "false")]), &flags).unwrap();
+        assert!(config.paired_loop, "the flag wins over the environment");
+        let err = from_env(&[("LTODO_PAIRED_LOOP", "maybe")]).unwrap_err();
+        assert_eq!(err.source_name, "LTODO_PAIRED_LOOP");
     }
 
     #[test]

@@ -28,14 +28,16 @@
 //! decides, replies and hands accepted motions to the streaming thread (a plain `std::thread`,
 //! no async runtime) over a channel; cancel and e-stop reach it through a lock-free
 //! [`Interrupt`]. The streaming thread hands setpoints, then the result and the robot state, in
-//! that order, to the publisher thread, which owns the Zenoh publishers. The status queryable
+//! that order, to the publisher thread, which owns the Zenoh publishers. With `--paired-loop`
+//! (the default) each motion is streamed by [`stream::stream_paired`]: a helper thread on
+//! another CPU hands a setpoint over when it is at the deadline first. The status queryable
 //! answers from a Zenoh callback (it only encodes). At its start the streaming thread applies the
 //! best-effort real-time setup of [`crate::rt`] (memory locked, `SCHED_FIFO`, stack pre-faulted);
 //! what it achieved is logged and reported in the status details (`realtime`). The command thread,
 //! which plans, runs at a lower `SCHED_FIFO` priority when permitted, so planning stays a few
 //! milliseconds on a loaded machine and never delays a setpoint.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -123,8 +125,8 @@ enum Outgoing {
 /// loop neither blocks nor allocates; a full queue drops the setpoint and counts it.
 struct HandoffSink<'a> {
     tx: &'a Handoff<Outgoing>,
-    dropped: std::cell::Cell<u32>,
-    dropped_gripper: std::cell::Cell<u32>,
+    dropped: AtomicU32,
+    dropped_gripper: AtomicU32,
 }
 
 impl SetpointSink for HandoffSink<'_> {
@@ -136,14 +138,14 @@ impl SetpointSink for HandoffSink<'_> {
 
     fn publish(&self, payload: ZBytes) {
         if !self.tx.try_send(Outgoing::Setpoint(payload)) {
-            self.dropped.set(self.dropped.get() + 1);
+            self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 
     fn publish_gripper(&self, command: msgs::GripperCommand) {
         // Same queue as the setpoints, so the order is kept; the publisher thread encodes it.
         if !self.tx.try_send(Outgoing::Gripper(command)) {
-            self.dropped_gripper.set(self.dropped_gripper.get() + 1);
+            self.dropped_gripper.fetch_add(1, Ordering::Relaxed);
         }
     }
 }
@@ -250,15 +252,27 @@ fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
     outputs
 }
 
+/// How the streaming thread runs its loop (from the node's configuration).
+struct LoopSettings {
+    period: Duration,
+    spin_margin: Duration,
+    /// With the helper thread ([`stream::stream_paired`]).
+    paired: bool,
+}
+
 fn streaming_thread(
     jobs: Receiver<Motion>,
     tx: Handoff<Outgoing>,
     supervisor: Arc<Mutex<Supervisor>>,
     interrupt: Arc<Interrupt>,
-    period: Duration,
-    spin_margin: Duration,
+    settings: LoopSettings,
     realtime: Arc<std::sync::OnceLock<String>>,
 ) {
+    let LoopSettings {
+        period,
+        spin_margin,
+        paired,
+    } = settings;
     let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
     if rt.fifo_priority.is_some() && rt.memory_locked {
         tracing::info!(realtime = %rt.summary(), "setpoint thread is real-time");
@@ -279,11 +293,15 @@ fn streaming_thread(
     while let Ok(motion) = jobs.recv() {
         let sink = HandoffSink {
             tx: &tx,
-            dropped: std::cell::Cell::new(0),
-            dropped_gripper: std::cell::Cell::new(0),
+            dropped: AtomicU32::new(0),
+            dropped_gripper: AtomicU32::new(0),
         };
-        let report = stream::stream(&motion, &sink, &interrupt, &params);
-        let dropped = sink.dropped.get();
+        let report = if paired {
+            stream::stream_paired(&motion, &sink, &interrupt, &params)
+        } else {
+            stream::stream(&motion, &sink, &interrupt, &params)
+        };
+        let dropped = sink.dropped.load(Ordering::Relaxed);
         let outcome = match report.outcome.clone() {
             Outcome::EStopped { .. } => Outcome::EStopped {
                 reason: lock(&supervisor)
@@ -324,10 +342,10 @@ fn streaming_thread(
             dropped_setpoints = dropped,
             "motion finished"
         );
-        if sink.dropped_gripper.get() > 0 {
+        if sink.dropped_gripper.load(Ordering::Relaxed) > 0 {
             tracing::error!(
                 command_id = report.command_id,
-                dropped = sink.dropped_gripper.get(),
+                dropped = sink.dropped_gripper.load(Ordering::Relaxed),
                 "the network fell behind: gripper commands were dropped"
             );
         }
@@ -473,6 +491,7 @@ pub fn run(
 
     let period = config.control_period();
     let spin_margin = config.spin_margin();
+    let paired = config.paired_loop;
     let supervisor = Arc::new(Mutex::new(Supervisor::with_model(
         period.as_secs_f64(),
         model,
@@ -536,8 +555,11 @@ pub fn run(
                     out_tx,
                     supervisor,
                     interrupt,
-                    period,
-                    spin_margin,
+                    LoopSettings {
+                        period,
+                        spin_margin,
+                        paired,
+                    },
                     realtime,
                 )
             })

@@ -151,6 +151,90 @@ fn platform(status: &mut RtStatus, _lock_memory: bool, _priority: i32) {
         .push("real-time setup is implemented for Linux only".to_string());
 }
 
+/// Pins the calling thread to `cpu`; false where that is not possible (not Linux, no such CPU).
+#[cfg(target_os = "linux")]
+pub fn pin_current_thread(cpu: usize) -> bool {
+    // SAFETY: cpu_set_t is plain data; CPU_SET stays within it for cpu < CPU_SETSIZE.
+    unsafe {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return false;
+        }
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// Pins the calling thread to `cpu`; false where that is not possible (not Linux, no such CPU).
+#[cfg(not(target_os = "linux"))]
+pub fn pin_current_thread(_cpu: usize) -> bool {
+    false
+}
+
+/// CPUs online on this machine (whatever the calling thread's affinity), at least 1.
+#[cfg(target_os = "linux")]
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf only reads.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    usize::try_from(n).unwrap_or(1).max(1)
+}
+
+/// CPUs online on this machine (whatever the calling thread's affinity), at least 1.
+#[cfg(not(target_os = "linux"))]
+pub fn online_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// The calling thread's CPU affinity, restored when dropped (see [`pin_for_now`]).
+#[cfg(target_os = "linux")]
+pub struct Pinned(Option<libc::cpu_set_t>);
+
+#[cfg(target_os = "linux")]
+impl Drop for Pinned {
+    fn drop(&mut self) {
+        if let Some(set) = &self.0 {
+            // SAFETY: `set` is the mask read from this thread before pinning.
+            unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) };
+        }
+    }
+}
+
+/// Pins the calling thread to `cpu` until the returned guard is dropped.
+#[cfg(target_os = "linux")]
+pub fn pin_for_now(cpu: usize) -> Pinned {
+    // SAFETY: cpu_set_t is plain data, filled by sched_getaffinity.
+    let saved = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        (libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0)
+            .then_some(set)
+    };
+    Pinned(saved.filter(|_| pin_current_thread(cpu)))
+}
+
+/// The calling thread's CPU affinity, restored when dropped (see [`pin_for_now`]).
+#[cfg(not(target_os = "linux"))]
+pub struct Pinned;
+
+/// Pins the calling thread to `cpu` until the returned guard is dropped (a no-op here).
+#[cfg(not(target_os = "linux"))]
+pub fn pin_for_now(_cpu: usize) -> Pinned {
+    Pinned
+}
+
+/// The CPU the calling thread runs on now, where the platform says.
+#[cfg(target_os = "linux")]
+pub fn current_cpu() -> Option<usize> {
+    // SAFETY: sched_getcpu takes no arguments and only reads.
+    let cpu = unsafe { libc::sched_getcpu() };
+    usize::try_from(cpu).ok()
+}
+
+/// The CPU the calling thread runs on now, where the platform says.
+#[cfg(not(target_os = "linux"))]
+pub fn current_cpu() -> Option<usize> {
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

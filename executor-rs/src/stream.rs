@@ -10,6 +10,10 @@
 //! sleep overshoot does not accumulate and the jitter stays in the microseconds. `stamp_ns` of each setpoint is its scheduled publication time
 //! (Unix nanoseconds).
 //!
+//! [`stream_paired`] (the node's default) adds a helper thread on a second CPU that publishes a
+//! setpoint when it is at the deadline first: on a virtual machine a vCPU is taken away now and
+//! then, mostly not both at once. The decisions stay on the calling thread.
+//!
 //! Gripper commands ([`Motion::gripper`]) are published through the same sink right before the
 //! setpoint they precede, so they keep stream order with the setpoints; their `stamp_ns` is that
 //! setpoint's. Those not yet published when a cancel or e-stop arrives are dropped.
@@ -24,7 +28,10 @@
 //!   the only planning and allocation on the thread, once per cancel; it takes well under a
 //!   period (the time is reported).
 
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::thread::Thread;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use prost::Message;
@@ -135,6 +142,9 @@ pub struct StreamReport {
     /// Gripper events of the motion that were published (the first `grippers_sent` of
     /// [`Motion::gripper`]).
     pub grippers_sent: usize,
+    /// Setpoints the helper thread published because it was at their deadline first
+    /// ([`stream_paired`]; 0 for [`stream`]).
+    pub helper_published: u32,
 }
 
 /// Timing and identity parameters of one stream.
@@ -311,6 +321,192 @@ pub fn stream<S: SetpointSink>(
     interrupt: &Interrupt,
     params: &StreamParams,
 ) -> StreamReport {
+    run(motion, sink, interrupt, params, None)
+}
+
+/// [`stream`] with a helper thread on another CPU that publishes a setpoint when it reaches the
+/// deadline first.
+///
+/// On a virtual machine each vCPU is taken away now and then (for hundreds of microseconds to
+/// milliseconds, see `executor-rs bench`'s machine check), mostly not both at once, and no
+/// priority inside the guest helps. So the calling thread stages each setpoint (with the gripper
+/// commands before it) in a one-item slot, then both threads wait for its deadline; whichever
+/// is first takes it from the slot and hands it to the sink while holding the slot's lock, so
+/// order is kept and nothing goes out twice. Only the calling thread decides: the next setpoint
+/// is staged after it has accounted for the last one, and a cancel's stop is planned there, as
+/// in [`stream`]. Both threads check for an e-stop before publishing. Falls back to [`stream`]
+/// on a machine with one CPU.
+pub fn stream_paired<S>(
+    motion: &Motion,
+    sink: &S,
+    interrupt: &Interrupt,
+    params: &StreamParams,
+) -> StreamReport
+where
+    S: SetpointSink + Sync,
+    S::Payload: Send,
+{
+    let cpus = crate::rt::online_cpus();
+    let Some(here) = crate::rt::current_cpu().filter(|_| cpus >= 2) else {
+        return stream(motion, sink, interrupt, params);
+    };
+    // Pinned apart for this stream, so the kernel never puts both on the CPU that is stalled.
+    let _pinned = crate::rt::pin_for_now(here);
+    let shared = Shared {
+        slot: Mutex::new(Slot {
+            staged: None,
+            helper_lateness: Duration::ZERO,
+            by_helper: 0,
+        }),
+        done: AtomicBool::new(false),
+    };
+    let out = Out {
+        sink,
+        events: &motion.gripper,
+        command_id: motion.command_id,
+    };
+    std::thread::scope(|scope| {
+        let helper = std::thread::Builder::new()
+            .name("stream-helper".into())
+            .spawn_scoped(scope, || {
+                let _ = crate::rt::setup_current_thread(false, crate::rt::FIFO_PRIORITY);
+                crate::rt::pin_current_thread((here + 1) % cpus);
+                helper_loop(&out, &shared, params.spin_margin, interrupt);
+            });
+        let Ok(helper) = helper else {
+            tracing::warn!("cannot start the stream's helper thread; streaming alone");
+            return stream(motion, sink, interrupt, params);
+        };
+        let mut report = run(
+            motion,
+            sink,
+            interrupt,
+            params,
+            Some((&shared, helper.thread())),
+        );
+        shared.done.store(true, Ordering::Release);
+        helper.thread().unpark();
+        let _ = helper.join();
+        report.helper_published = lock(&shared.slot).by_helper;
+        report
+    })
+}
+
+/// One setpoint ready to go out at its deadline, with the motion's gripper events before it.
+struct Staged<P> {
+    index: u32,
+    deadline: Instant,
+    events: Range<usize>,
+    stamp_ns: u64,
+    payload: P,
+}
+
+/// Hands staged setpoints to the sink.
+struct Out<'a, S> {
+    sink: &'a S,
+    events: &'a [crate::primitives::GripperEvent],
+    command_id: u64,
+}
+
+impl<S: SetpointSink> Out<'_, S> {
+    fn publish(&self, item: Staged<S::Payload>) {
+        for event in &self.events[item.events] {
+            self.sink
+                .publish_gripper(gripper_message(self.command_id, event, item.stamp_ns));
+        }
+        self.sink.publish(item.payload);
+    }
+}
+
+/// What the streaming thread and its helper share ([`stream_paired`]).
+struct Shared<P> {
+    slot: Mutex<Slot<P>>,
+    done: AtomicBool,
+}
+
+struct Slot<P> {
+    staged: Option<Staged<P>>,
+    /// How late the helper published the setpoint it took last.
+    helper_lateness: Duration,
+    by_helper: u32,
+}
+
+fn lock<P>(slot: &Mutex<Slot<P>>) -> MutexGuard<'_, Slot<P>> {
+    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The streaming thread's side of [`stream_paired`]: stage, wait, publish unless the helper did.
+/// Returns how late the setpoint went out, or `None` when an e-stop came first.
+fn publish_paired<S: SetpointSink>(
+    out: &Out<'_, S>,
+    shared: &Shared<S::Payload>,
+    helper: &Thread,
+    item: Staged<S::Payload>,
+    params: &StreamParams,
+    interrupt: &Interrupt,
+) -> Option<Duration> {
+    let deadline = item.deadline;
+    lock(&shared.slot).staged = Some(item);
+    helper.unpark();
+    let woke = wait_until(deadline, params.spin_margin, interrupt);
+    let mut slot = lock(&shared.slot);
+    match (woke, slot.staged.take()) {
+        (Some(late), Some(item)) => {
+            out.publish(item);
+            Some(late)
+        }
+        (None, Some(_)) => None,
+        // The helper published it (an e-stop since is seen before the next one).
+        (_, None) => Some(slot.helper_lateness),
+    }
+}
+
+/// The helper's side of [`stream_paired`]: wait for each staged setpoint's deadline and publish
+/// it if the streaming thread has not.
+fn helper_loop<S: SetpointSink>(
+    out: &Out<'_, S>,
+    shared: &Shared<S::Payload>,
+    margin: Duration,
+    interrupt: &Interrupt,
+) {
+    let mut last = None;
+    while !shared.done.load(Ordering::Acquire) {
+        let peek = lock(&shared.slot)
+            .staged
+            .as_ref()
+            .map(|s| (s.index, s.deadline));
+        match peek {
+            Some((index, deadline)) if last != Some(index) => {
+                last = Some(index);
+                let Some(late) = wait_until(deadline, margin, interrupt) else {
+                    continue;
+                };
+                let mut slot = lock(&shared.slot);
+                if slot.staged.as_ref().is_some_and(|s| s.index == index) {
+                    if let Some(item) = slot.staged.take() {
+                        out.publish(item);
+                        slot.helper_lateness = late;
+                        slot.by_helper += 1;
+                    }
+                }
+            }
+            _ => std::thread::park_timeout(MAX_SLEEP),
+        }
+    }
+}
+
+fn run<S: SetpointSink>(
+    motion: &Motion,
+    sink: &S,
+    interrupt: &Interrupt,
+    params: &StreamParams,
+    helper: Option<(&Shared<S::Payload>, &Thread)>,
+) -> StreamReport {
+    let out = Out {
+        sink,
+        events: &motion.gripper,
+        command_id: motion.command_id,
+    };
     let period = params.period;
     let dt = period.as_secs_f64();
     let id = motion.command_id;
@@ -370,20 +566,33 @@ pub fn stream<S: SetpointSink>(
             };
         };
         let deadline = start + period * index;
-        let Some(lateness) = wait_until(deadline, params.spin_margin, interrupt) else {
-            break hard_outcome(interrupt);
-        };
+        let mut events_end = next_event;
         if stop_plan.is_none() {
-            while let Some(event) = motion
+            while motion
                 .gripper
-                .get(next_event)
-                .filter(|e| e.before_setpoint <= index as usize)
+                .get(events_end)
+                .is_some_and(|e| e.before_setpoint <= index as usize)
             {
-                sink.publish_gripper(gripper_command(event, index));
-                next_event += 1;
+                events_end += 1;
             }
         }
-        sink.publish(payload);
+        let item = Staged {
+            index,
+            deadline,
+            events: next_event..events_end,
+            stamp_ns: stamp0_ns + u64::from(index) * period.as_nanos() as u64,
+            payload,
+        };
+        let published = match helper {
+            None => {
+                wait_until(deadline, params.spin_margin, interrupt).inspect(|_| out.publish(item))
+            }
+            Some((shared, thread)) => publish_paired(&out, shared, thread, item, params, interrupt),
+        };
+        let Some(lateness) = published else {
+            break hard_outcome(interrupt);
+        };
+        next_event = events_end;
         max_lateness = max_lateness.max(lateness);
         total_lateness += lateness;
 
@@ -463,5 +672,6 @@ pub fn stream<S: SetpointSink>(
         },
         stop_planning,
         grippers_sent: next_event.min(motion.gripper.len()),
+        helper_published: 0,
     }
 }

@@ -1,13 +1,14 @@
 //! The real-time loop against a recording sink: consecutive indices, `last` on the final
 //! setpoint, the target reached, absolute-deadline timing, and what cancel and e-stop do.
 
-use std::cell::RefCell;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use executor_rs::limits::{scaled_robot_limits, LEFT_HOME};
 use executor_rs::msgs::{self, motion_command::Primitive, Arm};
-use executor_rs::stream::{stream, Interrupt, InterruptKind, SetpointSink};
+use executor_rs::stream::{
+    stream, stream_paired, Interrupt, InterruptKind, SetpointSink, StreamParams, StreamReport,
+};
 use executor_rs::supervisor::{Motion, Outcome, Supervisor};
 use prost::Message;
 
@@ -28,8 +29,16 @@ const PERIOD: Duration = Duration::from_millis(2);
 
 #[derive(Default)]
 struct Recorder {
-    published: RefCell<Vec<(Instant, Vec<u8>)>>,
+    published: Mutex<Vec<(Instant, Vec<u8>)>>,
 }
+
+type StreamFn = fn(&Motion, &Recorder, &Interrupt, &StreamParams) -> StreamReport;
+
+/// Every stream test runs both ways: one thread, and with the helper thread.
+const MODES: [(&str, StreamFn); 2] = [
+    ("one thread", stream::<Recorder>),
+    ("paired", stream_paired::<Recorder>),
+];
 
 impl SetpointSink for Recorder {
     type Payload = Vec<u8>;
@@ -37,14 +46,17 @@ impl SetpointSink for Recorder {
         bytes
     }
     fn publish(&self, payload: Vec<u8>) {
-        self.published.borrow_mut().push((Instant::now(), payload));
+        self.log().push((Instant::now(), payload));
     }
 }
 
 impl Recorder {
+    fn log(&self) -> MutexGuard<'_, Vec<(Instant, Vec<u8>)>> {
+        self.published.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     fn setpoints(&self) -> Vec<msgs::JointSetpoint> {
-        self.published
-            .borrow()
+        self.log()
             .iter()
             .map(|(_, b)| msgs::JointSetpoint::decode(b.as_slice()).unwrap())
             .collect()
@@ -98,44 +110,55 @@ fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
-    let _serial = serial();
-    let motion = motion(0.2);
-    let recorder = Recorder::default();
-    let interrupt = Interrupt::default();
-    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-    assert_eq!(report.outcome, Outcome::Succeeded);
-    let setpoints = recorder.setpoints();
-    assert_eq!(setpoints.len(), motion.plan.setpoints.len());
-    assert_eq!(report.setpoints_sent as usize, setpoints.len());
-    check_sequence(&setpoints);
-    let last = setpoints.last().unwrap();
-    let target = motion.plan.last();
-    assert_eq!(
-        last.left_position.as_ref().unwrap().values,
-        target.position[..7].to_vec()
-    );
-    assert_eq!(last.time_from_start, motion.plan.duration);
-    assert_eq!(report.final_position, target.position);
-    assert_eq!(report.duration, motion.plan.duration);
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        let motion = motion(0.2);
+        let recorder = Recorder::default();
+        let interrupt = Interrupt::default();
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        assert_eq!(report.outcome, Outcome::Succeeded);
+        let setpoints = recorder.setpoints();
+        assert_eq!(setpoints.len(), motion.plan.setpoints.len());
+        assert_eq!(report.setpoints_sent as usize, setpoints.len());
+        check_sequence(&setpoints);
+        // Paired, the helper takes its share (it is at the deadline first about half the time),
+        // and still every index goes out once, in order (check_sequence).
+        let cpus = executor_rs::rt::online_cpus();
+        if mode == "paired" && cpus >= 2 {
+            assert!(report.helper_published > 0, "the helper published nothing");
+        } else {
+            assert_eq!(report.helper_published, 0);
+        }
+        let last = setpoints.last().unwrap();
+        let target = motion.plan.last();
+        assert_eq!(
+            last.left_position.as_ref().unwrap().values,
+            target.position[..7].to_vec()
+        );
+        assert_eq!(last.time_from_start, motion.plan.duration);
+        assert_eq!(report.final_position, target.position);
+        assert_eq!(report.duration, motion.plan.duration);
 
-    // Deadlines are absolute, so the whole stream takes (n - 1) periods and never less.
-    let published = recorder.published.borrow();
-    let span = published.last().unwrap().0 - published[0].0;
-    let nominal = PERIOD * (published.len() as u32 - 1);
-    assert!(
-        span + Duration::from_micros(200) >= nominal,
-        "{span:?} < {nominal:?}"
-    );
-    assert!(
-        span <= nominal + Duration::from_millis(50),
-        "{span:?} >> {nominal:?}"
-    );
-    println!(
-        "{} setpoints, max lateness {:?}, mean {:?}",
-        published.len(),
-        report.max_lateness,
-        report.mean_lateness
-    );
+        // Deadlines are absolute, so the whole stream takes (n - 1) periods and never less.
+        let published = recorder.log();
+        let span = published.last().unwrap().0 - published[0].0;
+        let nominal = PERIOD * (published.len() as u32 - 1);
+        assert!(
+            span + Duration::from_micros(200) >= nominal,
+            "{span:?} < {nominal:?}"
+        );
+        assert!(
+            span <= nominal + Duration::from_millis(50),
+            "{span:?} >> {nominal:?}"
+        );
+        println!(
+            "{} setpoints, max lateness {:?}, mean {:?}",
+            published.len(),
+            report.max_lateness,
+            report.mean_lateness
+        );
+    }
 }
 
 fn interrupt_after(
@@ -154,97 +177,103 @@ fn interrupt_after(
 
 #[test]
 fn cancel_streams_a_jerk_limited_stop() {
-    let _serial = serial();
-    // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
-    // (a move too short to cruise is already braking as hard as a stop would).
-    let motion = motion(2.5);
-    let recorder = Recorder::default();
-    let interrupt = Arc::new(Interrupt::default());
-    let trigger = interrupt_after(
-        &interrupt,
-        InterruptKind::Cancel,
-        Duration::from_secs_f64(motion.plan.duration * 0.4),
-    );
-    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-    trigger.join().unwrap();
-    assert_eq!(report.outcome, Outcome::Cancelled);
-    let setpoints = recorder.setpoints();
-    check_sequence(&setpoints);
-    assert_eq!(report.setpoints_sent as usize, setpoints.len());
-    assert!(report.stop_planning.is_some());
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
+        // (a move too short to cruise is already braking as hard as a stop would).
+        let motion = motion(2.5);
+        let recorder = Recorder::default();
+        let interrupt = Arc::new(Interrupt::default());
+        let trigger = interrupt_after(
+            &interrupt,
+            InterruptKind::Cancel,
+            Duration::from_secs_f64(motion.plan.duration * 0.4),
+        );
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        trigger.join().unwrap();
+        assert_eq!(report.outcome, Outcome::Cancelled);
+        let setpoints = recorder.setpoints();
+        check_sequence(&setpoints);
+        assert_eq!(report.setpoints_sent as usize, setpoints.len());
+        assert!(report.stop_planning.is_some());
 
-    // The stop ends at rest, short of the target, and never jumps in velocity.
-    let last = setpoints.last().unwrap();
-    assert!(last
-        .left_velocity
-        .as_ref()
-        .unwrap()
-        .values
-        .iter()
-        .all(|v| *v == 0.0));
-    let target = &motion.plan.last().position;
-    assert!(target[6] - last.left_position.as_ref().unwrap().values[6] > 0.1);
-    assert!(last.time_from_start < motion.plan.duration - 0.1);
-    let limits = scaled_robot_limits(1.0);
-    let dt = PERIOD.as_secs_f64();
-    for pair in setpoints.windows(2) {
-        let (a, b) = (&pair[0], &pair[1]);
-        for i in 0..7 {
-            let dv = b.left_velocity.as_ref().unwrap().values[i]
-                - a.left_velocity.as_ref().unwrap().values[i];
-            assert!(
-                dv.abs() <= limits.acceleration[i] * dt * 1.0001 + 1e-9,
-                "velocity jump {dv} at {}",
-                b.index
-            );
+        // The stop ends at rest, short of the target, and never jumps in velocity.
+        let last = setpoints.last().unwrap();
+        assert!(last
+            .left_velocity
+            .as_ref()
+            .unwrap()
+            .values
+            .iter()
+            .all(|v| *v == 0.0));
+        let target = &motion.plan.last().position;
+        assert!(target[6] - last.left_position.as_ref().unwrap().values[6] > 0.1);
+        assert!(last.time_from_start < motion.plan.duration - 0.1);
+        let limits = scaled_robot_limits(1.0);
+        let dt = PERIOD.as_secs_f64();
+        for pair in setpoints.windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            for i in 0..7 {
+                let dv = b.left_velocity.as_ref().unwrap().values[i]
+                    - a.left_velocity.as_ref().unwrap().values[i];
+                assert!(
+                    dv.abs() <= limits.acceleration[i] * dt * 1.0001 + 1e-9,
+                    "velocity jump {dv} at {}",
+                    b.index
+                );
+            }
         }
+        assert_eq!(
+            report.final_position[..7],
+            last.left_position.as_ref().unwrap().values[..]
+        );
+        assert_eq!(report.duration, last.time_from_start);
     }
-    assert_eq!(
-        report.final_position[..7],
-        last.left_position.as_ref().unwrap().values[..]
-    );
-    assert_eq!(report.duration, last.time_from_start);
 }
 
 #[test]
 fn estop_stops_publishing_at_once() {
-    let _serial = serial();
-    let motion = motion(1.0);
-    let recorder = Recorder::default();
-    let interrupt = Arc::new(Interrupt::default());
-    let trigger = interrupt_after(
-        &interrupt,
-        InterruptKind::EStop,
-        Duration::from_secs_f64(motion.plan.duration * 0.4),
-    );
-    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-    let estop_at = trigger.join().unwrap();
-    assert!(
-        matches!(report.outcome, Outcome::EStopped { .. }),
-        "{:?}",
-        report.outcome
-    );
-    let published = recorder.published.borrow();
-    let after = published.iter().filter(|(t, _)| *t > estop_at).count();
-    assert!(after <= 1, "{after} setpoints published after the e-stop");
-    drop(published);
-    let setpoints = recorder.setpoints();
-    check_sequence_without_last(&setpoints);
-    assert!(
-        setpoints.iter().all(|s| !s.last),
-        "an e-stopped stream has no final setpoint"
-    );
-    assert!(setpoints.len() < motion.plan.setpoints.len());
-    assert_eq!(
-        report.final_position[..7],
-        setpoints
-            .last()
-            .unwrap()
-            .left_position
-            .as_ref()
-            .unwrap()
-            .values[..]
-    );
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        let motion = motion(1.0);
+        let recorder = Recorder::default();
+        let interrupt = Arc::new(Interrupt::default());
+        let trigger = interrupt_after(
+            &interrupt,
+            InterruptKind::EStop,
+            Duration::from_secs_f64(motion.plan.duration * 0.4),
+        );
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        let estop_at = trigger.join().unwrap();
+        assert!(
+            matches!(report.outcome, Outcome::EStopped { .. }),
+            "{:?}",
+            report.outcome
+        );
+        let published = recorder.log();
+        let after = published.iter().filter(|(t, _)| *t > estop_at).count();
+        assert!(after <= 1, "{after} setpoints published after the e-stop");
+        drop(published);
+        let setpoints = recorder.setpoints();
+        check_sequence_without_last(&setpoints);
+        assert!(
+            setpoints.iter().all(|s| !s.last),
+            "an e-stopped stream has no final setpoint"
+        );
+        assert!(setpoints.len() < motion.plan.setpoints.len());
+        assert_eq!(
+            report.final_position[..7],
+            setpoints
+                .last()
+                .unwrap()
+                .left_position
+                .as_ref()
+                .unwrap()
+                .values[..]
+        );
+    }
 }
 
 fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
@@ -255,18 +284,21 @@ fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn an_interrupt_raised_before_the_start_is_honoured() {
-    let _serial = serial();
-    let motion = motion(0.2);
-    let recorder = Recorder::default();
-    let interrupt = Interrupt::default();
-    interrupt.request(InterruptKind::EStop);
-    interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
-    assert_eq!(interrupt.get(), InterruptKind::EStop);
-    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-    assert!(matches!(report.outcome, Outcome::EStopped { .. }));
-    assert_eq!(report.setpoints_sent, 0);
-    assert_eq!(report.final_position, motion.start.position);
-    assert!(recorder.published.borrow().is_empty());
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        let motion = motion(0.2);
+        let recorder = Recorder::default();
+        let interrupt = Interrupt::default();
+        interrupt.request(InterruptKind::EStop);
+        interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
+        assert_eq!(interrupt.get(), InterruptKind::EStop);
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        assert!(matches!(report.outcome, Outcome::EStopped { .. }));
+        assert_eq!(report.setpoints_sent, 0);
+        assert_eq!(report.final_position, motion.start.position);
+        assert!(recorder.log().is_empty());
+    }
 }
 
 #[test]
@@ -286,61 +318,64 @@ fn a_shutdown_is_never_cleared() {
 /// goes out).
 #[test]
 fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
-    use executor_rs::planner::{plan_stop, KinematicState};
-    let _serial = serial();
-    let motion = motion(2.0);
-    let limits = scaled_robot_limits(1.0);
-    for fraction in [0.15, 0.35, 0.5, 0.8] {
-        let recorder = Recorder::default();
-        let interrupt = Arc::new(Interrupt::default());
-        let began = Instant::now();
-        let trigger = interrupt_after(
-            &interrupt,
-            InterruptKind::EStop,
-            Duration::from_secs_f64(motion.plan.duration * fraction),
-        );
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-        let estop_at = trigger.join().unwrap();
-        assert!(matches!(report.outcome, Outcome::EStopped { .. }));
-        let published = recorder.published.borrow();
-        // The setpoint in force when the e-stop was raised: the last one published before it
-        // (the start state if none was).
-        let before = published.iter().filter(|(t, _)| *t <= estop_at).count();
-        let state = if before == 0 {
-            motion.start.clone()
-        } else {
-            let s = &motion.plan.setpoints[before - 1];
-            KinematicState {
-                position: s.position.clone(),
-                velocity: s.velocity.clone(),
-                acceleration: s.acceleration.clone(),
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        use executor_rs::planner::{plan_stop, KinematicState};
+        let _serial = serial();
+        let motion = motion(2.0);
+        let limits = scaled_robot_limits(1.0);
+        for fraction in [0.15, 0.35, 0.5, 0.8] {
+            let recorder = Recorder::default();
+            let interrupt = Arc::new(Interrupt::default());
+            let began = Instant::now();
+            let trigger = interrupt_after(
+                &interrupt,
+                InterruptKind::EStop,
+                Duration::from_secs_f64(motion.plan.duration * fraction),
+            );
+            let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+            let estop_at = trigger.join().unwrap();
+            assert!(matches!(report.outcome, Outcome::EStopped { .. }));
+            let published = recorder.log();
+            // The setpoint in force when the e-stop was raised: the last one published before it
+            // (the start state if none was).
+            let before = published.iter().filter(|(t, _)| *t <= estop_at).count();
+            let state = if before == 0 {
+                motion.start.clone()
+            } else {
+                let s = &motion.plan.setpoints[before - 1];
+                KinematicState {
+                    position: s.position.clone(),
+                    velocity: s.velocity.clone(),
+                    acceleration: s.acceleration.clone(),
+                }
+            };
+            let stop = plan_stop(&state, &limits, PERIOD.as_secs_f64()).unwrap();
+            let braking = &stop.last().position;
+            for (j, ((end, at), brake)) in report
+                .final_position
+                .iter()
+                .zip(&state.position)
+                .zip(braking)
+                .enumerate()
+            {
+                let travel = (end - at).abs();
+                let allowed = (brake - at).abs() + 1e-9;
+                assert!(
+                    travel <= allowed,
+                    "e-stop at {fraction}: joint {j} travelled {travel} rad after the e-stop, a jerk-limited stop needs {allowed}"
+                );
             }
-        };
-        let stop = plan_stop(&state, &limits, PERIOD.as_secs_f64()).unwrap();
-        let braking = &stop.last().position;
-        for (j, ((end, at), brake)) in report
-            .final_position
-            .iter()
-            .zip(&state.position)
-            .zip(braking)
-            .enumerate()
-        {
-            let travel = (end - at).abs();
-            let allowed = (brake - at).abs() + 1e-9;
             assert!(
-                travel <= allowed,
-                "e-stop at {fraction}: joint {j} travelled {travel} rad after the e-stop, a jerk-limited stop needs {allowed}"
+                published.len() <= before + 1,
+                "{} setpoints after the e-stop",
+                published.len() - before
+            );
+            assert!(
+                began.elapsed() < Duration::from_secs_f64(motion.plan.duration),
+                "the stream ran on after the e-stop"
             );
         }
-        assert!(
-            published.len() <= before + 1,
-            "{} setpoints after the e-stop",
-            published.len() - before
-        );
-        assert!(
-            began.elapsed() < Duration::from_secs_f64(motion.plan.duration),
-            "the stream ran on after the e-stop"
-        );
     }
 }
 
@@ -349,58 +384,61 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
 /// limits, with the sampling period).
 #[test]
 fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
-    let _serial = serial();
-    let motion = motion(2.5);
-    let recorder = Recorder::default();
-    let interrupt = Arc::new(Interrupt::default());
-    let trigger = interrupt_after(
-        &interrupt,
-        InterruptKind::Cancel,
-        Duration::from_secs_f64(motion.plan.duration * 0.3),
-    );
-    let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-    trigger.join().unwrap();
-    assert_eq!(report.outcome, Outcome::Cancelled);
-    let setpoints = recorder.setpoints();
-    let limits = scaled_robot_limits(1.0);
-    let dt = PERIOD.as_secs_f64();
-    let v = |s: &msgs::JointSetpoint, i: usize| s.left_velocity.as_ref().unwrap().values[i];
-    // Velocities from the start at rest, so the first change is checked too.
-    let mut previous_dv = [0.0; 7];
-    let mut previous_v = [0.0; 7];
-    let mut previous_step = 0.0;
-    for (k, s) in setpoints.iter().enumerate() {
-        let step = if k == 0 {
-            s.time_from_start
-        } else {
-            s.time_from_start - setpoints[k - 1].time_from_start
-        };
-        for i in 0..7 {
-            let dv = v(s, i) - previous_v[i];
-            assert!(
-                dv.abs() <= limits.acceleration[i] * step * 1.0001 + 1e-9,
-                "acceleration at {k}"
-            );
-            // Jerk: the change of the velocity change, scaled to full periods.
-            if k > 1 && (step - dt).abs() < 1e-9 && (previous_step - dt).abs() < 1e-9 {
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        let motion = motion(2.5);
+        let recorder = Recorder::default();
+        let interrupt = Arc::new(Interrupt::default());
+        let trigger = interrupt_after(
+            &interrupt,
+            InterruptKind::Cancel,
+            Duration::from_secs_f64(motion.plan.duration * 0.3),
+        );
+        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        trigger.join().unwrap();
+        assert_eq!(report.outcome, Outcome::Cancelled);
+        let setpoints = recorder.setpoints();
+        let limits = scaled_robot_limits(1.0);
+        let dt = PERIOD.as_secs_f64();
+        let v = |s: &msgs::JointSetpoint, i: usize| s.left_velocity.as_ref().unwrap().values[i];
+        // Velocities from the start at rest, so the first change is checked too.
+        let mut previous_dv = [0.0; 7];
+        let mut previous_v = [0.0; 7];
+        let mut previous_step = 0.0;
+        for (k, s) in setpoints.iter().enumerate() {
+            let step = if k == 0 {
+                s.time_from_start
+            } else {
+                s.time_from_start - setpoints[k - 1].time_from_start
+            };
+            for i in 0..7 {
+                let dv = v(s, i) - previous_v[i];
                 assert!(
-                    (dv - previous_dv[i]).abs() <= limits.jerk[i] * dt * dt * 1.0001 + 1e-9,
-                    "jerk at setpoint {k}, joint {i}: {}",
-                    (dv - previous_dv[i]).abs() / (dt * dt)
+                    dv.abs() <= limits.acceleration[i] * step * 1.0001 + 1e-9,
+                    "acceleration at {k}"
                 );
+                // Jerk: the change of the velocity change, scaled to full periods.
+                if k > 1 && (step - dt).abs() < 1e-9 && (previous_step - dt).abs() < 1e-9 {
+                    assert!(
+                        (dv - previous_dv[i]).abs() <= limits.jerk[i] * dt * dt * 1.0001 + 1e-9,
+                        "jerk at setpoint {k}, joint {i}: {}",
+                        (dv - previous_dv[i]).abs() / (dt * dt)
+                    );
+                }
+                previous_dv[i] = dv;
+                previous_v[i] = v(s, i);
             }
-            previous_dv[i] = dv;
-            previous_v[i] = v(s, i);
+            previous_step = step;
         }
-        previous_step = step;
+        assert!(setpoints
+            .last()
+            .unwrap()
+            .left_velocity
+            .as_ref()
+            .unwrap()
+            .values
+            .iter()
+            .all(|v| *v == 0.0));
     }
-    assert!(setpoints
-        .last()
-        .unwrap()
-        .left_velocity
-        .as_ref()
-        .unwrap()
-        .values
-        .iter()
-        .all(|v| *v == 0.0));
 }
