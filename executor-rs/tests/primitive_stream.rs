@@ -139,13 +139,7 @@ fn cancel_during_a_primitive_stops_within_the_jerk_limited_distance() {
         .collect();
     let last = &setpoints.last().unwrap().1;
     assert!(last.last);
-    assert!(last
-        .left_velocity
-        .as_ref()
-        .unwrap()
-        .values
-        .iter()
-        .all(|v| *v == 0.0));
+    assert!(common::left_at_rest(last));
     // No gripper command after the cancel.
     assert!(items
         .iter()

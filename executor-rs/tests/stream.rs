@@ -175,6 +175,25 @@ fn interrupt_after(
     })
 }
 
+/// Streams `motion` with `stream`, cancelled at `fraction` of its planned duration; returns the
+/// report and the published setpoints.
+fn cancelled_at(
+    stream: StreamFn,
+    motion: &Motion,
+    fraction: f64,
+) -> (StreamReport, Vec<msgs::JointSetpoint>) {
+    let recorder = Recorder::default();
+    let interrupt = Arc::new(Interrupt::default());
+    let trigger = interrupt_after(
+        &interrupt,
+        InterruptKind::Cancel,
+        Duration::from_secs_f64(motion.plan.duration * fraction),
+    );
+    let report = stream(motion, &recorder, &interrupt, &common::params(PERIOD));
+    trigger.join().unwrap();
+    (report, recorder.setpoints())
+}
+
 #[test]
 fn cancel_streams_a_jerk_limited_stop() {
     for (mode, stream) in MODES {
@@ -183,30 +202,15 @@ fn cancel_streams_a_jerk_limited_stop() {
         // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
         // (a move too short to cruise is already braking as hard as a stop would).
         let motion = motion(2.5);
-        let recorder = Recorder::default();
-        let interrupt = Arc::new(Interrupt::default());
-        let trigger = interrupt_after(
-            &interrupt,
-            InterruptKind::Cancel,
-            Duration::from_secs_f64(motion.plan.duration * 0.4),
-        );
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-        trigger.join().unwrap();
+        let (report, setpoints) = cancelled_at(stream, &motion, 0.4);
         assert_eq!(report.outcome, Outcome::Cancelled);
-        let setpoints = recorder.setpoints();
         check_sequence(&setpoints);
         assert_eq!(report.setpoints_sent as usize, setpoints.len());
         assert!(report.stop_planning.is_some());
 
         // The stop ends at rest, short of the target, and never jumps in velocity.
         let last = setpoints.last().unwrap();
-        assert!(last
-            .left_velocity
-            .as_ref()
-            .unwrap()
-            .values
-            .iter()
-            .all(|v| *v == 0.0));
+        assert!(common::left_at_rest(last));
         let target = &motion.plan.last().position;
         assert!(target[6] - last.left_position.as_ref().unwrap().values[6] > 0.1);
         assert!(last.time_from_start < motion.plan.duration - 0.1);
@@ -388,17 +392,8 @@ fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
         println!("{mode}");
         let _serial = serial();
         let motion = motion(2.5);
-        let recorder = Recorder::default();
-        let interrupt = Arc::new(Interrupt::default());
-        let trigger = interrupt_after(
-            &interrupt,
-            InterruptKind::Cancel,
-            Duration::from_secs_f64(motion.plan.duration * 0.3),
-        );
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-        trigger.join().unwrap();
+        let (report, setpoints) = cancelled_at(stream, &motion, 0.3);
         assert_eq!(report.outcome, Outcome::Cancelled);
-        let setpoints = recorder.setpoints();
         let limits = scaled_robot_limits(1.0);
         let dt = PERIOD.as_secs_f64();
         let v = |s: &msgs::JointSetpoint, i: usize| s.left_velocity.as_ref().unwrap().values[i];

@@ -19,6 +19,14 @@ pub fn params(period: Duration) -> StreamParams {
     }
 }
 
+/// Whether a setpoint commands the left arm to rest (every joint velocity zero).
+pub fn left_at_rest(setpoint: &msgs::JointSetpoint) -> bool {
+    setpoint
+        .left_velocity
+        .as_ref()
+        .is_some_and(|v| v.values.iter().all(|v| *v == 0.0))
+}
+
 /// The motion of a `Decision::Start`; panics (failing the test) on any other decision.
 pub fn started(decision: Decision) -> Motion {
     match decision {
