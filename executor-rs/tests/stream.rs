@@ -40,6 +40,15 @@ const MODES: [(&str, StreamFn); 2] = [
     ("paired", stream_paired::<Recorder>),
 ];
 
+/// Runs `test` once per mode, each time under the serial lock (see [`serial`]).
+fn each_mode(test: impl Fn(&str, StreamFn)) {
+    for (mode, stream) in MODES {
+        println!("{mode}");
+        let _serial = serial();
+        test(mode, stream);
+    }
+}
+
 impl SetpointSink for Recorder {
     type Payload = Vec<u8>;
     fn prepare(&self, bytes: Vec<u8>) -> Vec<u8> {
@@ -110,9 +119,7 @@ fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        let _serial = serial();
+    each_mode(|mode, stream| {
         let motion = motion(0.2);
         let recorder = Recorder::default();
         let interrupt = Interrupt::default();
@@ -158,7 +165,7 @@ fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
             report.max_lateness,
             report.mean_lateness
         );
-    }
+    });
 }
 
 fn interrupt_after(
@@ -196,9 +203,7 @@ fn cancelled_at(
 
 #[test]
 fn cancel_streams_a_jerk_limited_stop() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        let _serial = serial();
+    each_mode(|_, stream| {
         // Long enough to cruise: cancelled at 40 % of the time, the stop ends well before the target
         // (a move too short to cruise is already braking as hard as a stop would).
         let motion = motion(2.5);
@@ -233,14 +238,12 @@ fn cancel_streams_a_jerk_limited_stop() {
             last.left_position.as_ref().unwrap().values[..]
         );
         assert_eq!(report.duration, last.time_from_start);
-    }
+    });
 }
 
 #[test]
 fn estop_stops_publishing_at_once() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        let _serial = serial();
+    each_mode(|_, stream| {
         let motion = motion(1.0);
         let recorder = Recorder::default();
         let interrupt = Arc::new(Interrupt::default());
@@ -277,7 +280,7 @@ fn estop_stops_publishing_at_once() {
                 .unwrap()
                 .values[..]
         );
-    }
+    });
 }
 
 fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
@@ -288,9 +291,7 @@ fn check_sequence_without_last(setpoints: &[msgs::JointSetpoint]) {
 
 #[test]
 fn an_interrupt_raised_before_the_start_is_honoured() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        let _serial = serial();
+    each_mode(|_, stream| {
         let motion = motion(0.2);
         let recorder = Recorder::default();
         let interrupt = Interrupt::default();
@@ -302,7 +303,7 @@ fn an_interrupt_raised_before_the_start_is_honoured() {
         assert_eq!(report.setpoints_sent, 0);
         assert_eq!(report.final_position, motion.start.position);
         assert!(recorder.log().is_empty());
-    }
+    });
 }
 
 #[test]
@@ -322,10 +323,8 @@ fn a_shutdown_is_never_cleared() {
 /// goes out).
 #[test]
 fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        use executor_rs::planner::{plan_stop, KinematicState};
-        let _serial = serial();
+    use executor_rs::planner::{plan_stop, KinematicState};
+    each_mode(|_, stream| {
         let motion = motion(2.0);
         let limits = scaled_robot_limits(1.0);
         for fraction in [0.15, 0.35, 0.5, 0.8] {
@@ -380,7 +379,7 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
                 "the stream ran on after the e-stop"
             );
         }
-    }
+    });
 }
 
 /// The stop after a cancel is jerk-limited: velocity changes between setpoints stay within the
@@ -388,9 +387,7 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
 /// limits, with the sampling period).
 #[test]
 fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
-    for (mode, stream) in MODES {
-        println!("{mode}");
-        let _serial = serial();
+    each_mode(|_, stream| {
         let motion = motion(2.5);
         let (report, setpoints) = cancelled_at(stream, &motion, 0.3);
         assert_eq!(report.outcome, Outcome::Cancelled);
@@ -435,5 +432,5 @@ fn the_stop_after_a_cancel_keeps_acceleration_and_jerk_limits() {
             .values
             .iter()
             .all(|v| *v == 0.0));
-    }
+    });
 }
