@@ -1,6 +1,7 @@
 """The ``ltodo`` command line.
 
-ltodo episode            run the main job on a local stack (started and stopped for you)
+ltodo episode            untangle a simulated cable on a local stack (started and stopped for you)
+ltodo experiment untangle --tier D1|D2|D3 --trials N --seed S   scored episodes -> EXPERIMENTS.md
 ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
@@ -149,9 +150,10 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_episode(args: argparse.Namespace) -> int:
-    from ltodo_msgs import policy_pb2
-    from services.runtime.bus import BusError, ZenohBus
+def _with_stack(args: argparse.Namespace, name: str, body) -> int:
+    """Run ``body(bus)`` against the stack on ``args.port``, starting a local one if none answers
+    (and stopping it afterwards)."""
+    from services.runtime.bus import ZenohBus
 
     stack = None
     if not launcher.port_open(args.port):
@@ -160,31 +162,99 @@ def cmd_episode(args: argparse.Namespace) -> int:
         try:
             stack.start(timeout=args.timeout)
         except launcher.LaunchError as exc:
-            print(f"ltodo episode: {exc}", file=sys.stderr)
+            print(f"ltodo {name}: {exc}", file=sys.stderr)
             return 1
         print(launcher.format_statuses(stack.statuses()), flush=True)
     bus = ZenohBus.open("client", [f"tcp/127.0.0.1:{args.port}"], [])
     try:
-        request = policy_pb2.EpisodeRequest(task=args.task, seed=args.seed, max_actions=args.moves)
-        print(f"episode: task={args.task} seed={args.seed}", flush=True)
-        t0 = time.monotonic()
-        (status,) = bus.query(
-            "ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=args.episode_timeout
-        )
-        elapsed = time.monotonic() - t0
-    except BusError as exc:
-        print(f"ltodo episode: {exc}", file=sys.stderr)
-        return 1
+        return body(bus)
     finally:
         bus.close()
         if stack is not None:
             stack.stop()
-    outcome = policy_pb2.EpisodeOutcome.Name(status.outcome).removeprefix("EPISODE_OUTCOME_")
-    details = ", ".join(f"{kv.key}={kv.value}" for kv in status.details)
-    print(f"outcome: {outcome} after {status.actions} actions in {elapsed:.2f} s ({details})")
-    if status.error.code:
-        print(f"error: {status.error.message}", file=sys.stderr)
-    return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
+
+
+def cmd_episode(args: argparse.Namespace) -> int:
+    from ltodo.experiments import untangling as U
+    from ltodo_msgs import policy_pb2
+    from services.experiment import EpisodeRunner, ExperimentError, describe
+    from services.runtime.bus import BusError
+
+    if args.max_actions < 1:
+        print(f"ltodo episode: --max-actions must be >= 1, got {args.max_actions}", file=sys.stderr)
+        return 2
+    from ltodo.policy.base import UnknownTask, make
+
+    try:
+        make(args.task)
+    except UnknownTask as exc:
+        print(f"ltodo episode: {exc}", file=sys.stderr)
+        return 2
+
+    def body(bus) -> int:
+        runner = EpisodeRunner(bus)
+        runner.on_decision = lambda d: print(describe(d), flush=True)
+        print(f"episode: task={args.task} scenario={args.scenario} seed={args.seed}", flush=True)
+        try:
+            result, status, _decisions = runner.run(
+                "-", args.scenario, args.seed, args.max_actions, task=args.task, timeout=args.episode_timeout
+            )
+        except (BusError, ExperimentError) as exc:
+            print(f"ltodo episode: {exc}", file=sys.stderr)
+            return 1
+        outcome = policy_pb2.EpisodeOutcome.Name(status.outcome).removeprefix("EPISODE_OUTCOME_")
+        print(
+            f"policy: {outcome} ({result.stop_reason}) after {result.actions} actions in "
+            f"{result.wall_seconds:.1f} s ({result.sim_seconds:.1f} s simulated)"
+        )
+        if status.error.message:
+            print(f"policy said: {status.error.message}")
+        if args.task == "untangle":
+            s = U.score(result)
+            print(
+                f"ground truth: {', '.join(result.initial_types)} -> {', '.join(result.final_types)}; "
+                f"{s.knots_undone} of {s.knots_at_start} knots undone; "
+                + ("untangled" if not s.mode else f"failure mode {s.mode}: {s.note}")
+            )
+            return 0 if not s.mode else 1
+        return 0 if status.outcome == policy_pb2.EPISODE_OUTCOME_SUCCEEDED else 1
+
+    return _with_stack(args, "episode", body)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from ltodo.experiments import untangling as U
+    from services.experiment import ExperimentError, run_experiment, write_results
+    from services.runtime.bus import BusError
+
+    if args.tier not in U.TIERS:
+        print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(U.TIERS)}", file=sys.stderr)
+        return 2
+    if args.trials < 1 or args.max_actions < 1:
+        print("ltodo experiment: --trials and --max-actions must be >= 1", file=sys.stderr)
+        return 2
+
+    def body(bus) -> int:
+        try:
+            summary, results = run_experiment(
+                bus,
+                args.tier,
+                args.trials,
+                args.seed,
+                args.max_actions,
+                jsonl=Path(args.jsonl) if args.jsonl else None,
+            )
+        except (BusError, ExperimentError) as exc:
+            print(f"ltodo experiment: {exc}", file=sys.stderr)
+            return 1
+        print(U.table([summary]))
+        if not args.no_write:
+            argv = f"ltodo experiment untangle --tier {args.tier} --trials {args.trials} --seed {args.seed}"
+            write_results(args.tier, summary, results, argv)
+            print("written to EXPERIMENTS.md")
+        return 0
+
+    return _with_stack(args, "experiment", body)
 
 
 BENCHMARKS = {
@@ -254,13 +324,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=1.0)
     p.set_defaults(func=cmd_status)
 
-    p = sub.add_parser("episode", help="run one episode (the main job)")
+    p = sub.add_parser("episode", help="run one untangling episode on a simulated scene (the main job)")
     stack_args(p)
-    p.add_argument("--task", default="motion-check")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--moves", type=int, default=3)
-    p.add_argument("--episode-timeout", type=float, default=120.0)
+    p.add_argument("--task", default="untangle", help="untangle (default) or motion-check (arms only)")
+    p.add_argument("--scenario", default="overhand", help="simulator scenario (overhand: tier D1)")
+    p.add_argument("--seed", type=int, default=0, help="scenario seed, also seeds the policy's draws")
+    p.add_argument("--max-actions", type=int, default=12, help="action budget of the episode")
+    p.add_argument("--episode-timeout", type=float, default=1200.0, help="seconds to wait for the policy")
     p.set_defaults(func=cmd_episode)
+
+    p = sub.add_parser("experiment", help="seeded untangling episodes over a tier, scored -> EXPERIMENTS.md")
+    p.add_argument("kind", choices=["untangle"])
+    stack_args(p)
+    p.add_argument(
+        "--tier", required=True, help="D1 (overhand, figure8), D2 (knot_distractors), D3 (two_knots)"
+    )
+    p.add_argument("--trials", type=int, default=30)
+    p.add_argument("--seed", type=int, default=2000, help="first scenario seed (held out: 2000 and up)")
+    p.add_argument("--max-actions", type=int, default=12)
+    p.add_argument("--jsonl", default="", help="also append every episode's result to this file")
+    p.add_argument("--no-write", action="store_true", help="print only; leave EXPERIMENTS.md alone")
+    p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("bench", help="run a benchmark")
     p.add_argument("name", choices=sorted(BENCHMARKS))

@@ -18,7 +18,7 @@ def test_real_registry_loads_and_every_type_exists():
 
 def test_every_python_service_agrees_with_the_registry():
     from services.perception.service import Perception
-    from services.policy.service import Policy
+    from services.policy.service import PolicyService as Policy
     from services.recorder.service import Recorder
     from services.simulator.service import Simulator
     from services.topology.service import Topology

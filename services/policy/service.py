@@ -1,129 +1,173 @@
-"""Zenoh adapter of the policy: runs episodes on request.
+"""Zenoh adapter of the policy: runs episodes on request (``ltodo/policy/episode``).
 
-Until perception, topology and the primitives land, the only task is ``motion-check``: home both
-arms, move them through a few seeded random joint targets, home again, and report what the executor
-streamed. It is the smallest honest loop through the real stack (policy -> executor -> setpoints),
-not an untangling episode; ``untangle`` answers ERROR_CODE_UNSUPPORTED until issues 3-6 land.
+The task names a policy of :mod:`ltodo.policy` (``untangle``, the default, or ``motion-check``, a
+smoke test of the arms); the service builds its ports over the bus (:mod:`services.policy.ports`),
+runs it, publishes every decision on ``ltodo/policy/decision`` and the episode's progress on
+``ltodo/policy/status``, and answers with the final :class:`EpisodeStatus`. It never reads
+ground truth and never loads scenarios: whoever runs the episode (``ltodo episode``,
+``ltodo experiment``) sets the scene up and scores it.
+
+One episode at a time: a request while one runs is answered ``ERROR_CODE_BUSY``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import threading
+import time
 
-import numpy as np
-
-from ltodo import yumi
-from ltodo_msgs import common_pb2, motion_pb2, policy_pb2
+from ltodo.policy.base import EpisodeSpec, Ports, UnknownTask, make
+from ltodo_msgs import common_pb2, policy_pb2
 from services.executor_client import DECLARATIONS as EXECUTOR_DECLARATIONS
-from services.executor_client import ExecutorClient
+from services.policy.ports import (
+    BusDecisionLog,
+    BusPerception,
+    BusTopology,
+    ExecutorRobot,
+    PortError,
+    SimCamera,
+)
+from services.runtime.config import RuntimeConfig, setting
 from services.runtime.node import Service, ServiceContext
 from services.runtime.node import main as run_main
 from services.runtime.registry import Declaration
+from services.simulator.client import DECLARATIONS as STEP_DECLARATIONS
 
 log = logging.getLogger(__name__)
 
 EPISODE_KEY = "ltodo/policy/episode"
 STATUS_KEY = "ltodo/policy/status"
+DECISION_KEY = "ltodo/policy/decision"
+DEFAULT_TASK = "untangle"
 
 
-REDRAWS = 10  # random targets drawn per move before a move the executor keeps refusing fails the episode
+@dataclasses.dataclass
+class PolicyConfig(RuntimeConfig):
+    """Policy settings."""
 
-
-def _home() -> motion_pb2.MotionCommand:
-    return motion_pb2.MotionCommand(home=motion_pb2.Home(arm=motion_pb2.ARM_BOTH))
-
-
-def _joint_move(left: np.ndarray, right: np.ndarray) -> motion_pb2.MotionCommand:
-    return motion_pb2.MotionCommand(
-        joint_move=motion_pb2.JointMove(
-            arm=motion_pb2.ARM_BOTH,
-            left=motion_pb2.JointVector(values=left.tolist()),
-            right=motion_pb2.JointVector(values=right.tolist()),
-            speed_scale=0.5,
-        )
+    lockstep: bool = setting(
+        True, "the simulator runs in lockstep: step it after each motion to let the cable settle"
     )
+    settle_steps: int = setting(
+        250, "physics steps after each motion before the next capture (lockstep), steps"
+    )
+    tracer: str = setting("learned", "tracer asked of perception: learned|analytic")
+    time_limit: float = setting(900.0, "wall-clock limit of an episode when the request gives none, s")
 
 
-def motion_check_moves(rng: np.random.Generator):
-    """An endless stream of random two-arm joint moves (the motion-check episode's exercise)."""
-    while True:
-        (left,) = yumi.random_targets(rng, 1)
-        (right,) = yumi.random_targets(rng, 1)
-        yield _joint_move(left, right)
-
-
-class Policy(Service):
-    """Serves ``ltodo/policy/episode`` and publishes progress on ``ltodo/policy/status``."""
+class PolicyService(Service):
+    """Serves ``ltodo/policy/episode``; publishes ``ltodo/policy/status`` and ``ltodo/policy/decision``."""
 
     name = "policy"
+    config_class = PolicyConfig
     declarations = [
         Declaration(EPISODE_KEY, "queryable"),
         Declaration(STATUS_KEY, "publisher"),
+        Declaration(DECISION_KEY, "publisher"),
+        Declaration(
+            "ltodo/sim/capture",
+            "querier",
+            request="ltodo_msgs.CaptureRequest",
+            reply="ltodo_msgs.CaptureReply",
+        ),
+        Declaration(
+            "ltodo/perception/trace",
+            "querier",
+            request="ltodo_msgs.TraceRequest",
+            reply="ltodo_msgs.TraceReply",
+        ),
+        Declaration(
+            "ltodo/topology/analyze",
+            "querier",
+            request="ltodo_msgs.TopologyRequest",
+            reply="ltodo_msgs.TopologyReply",
+        ),
         *EXECUTOR_DECLARATIONS,
+        *STEP_DECLARATIONS,
     ]
-    capabilities = ["motion-check"]
+    capabilities = ["untangle", "motion-check"]
 
     def run(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
-        self.executor = ExecutorClient(ctx.bus)
-        self.status = ctx.publisher(STATUS_KEY)
+        self.cfg: PolicyConfig = ctx.cfg  # type: ignore[assignment]
+        if self.cfg.tracer not in ("learned", "analytic"):
+            raise ValueError(f"tracer must be learned or analytic, got {self.cfg.tracer!r}")
+        self.status_pub = ctx.publisher(STATUS_KEY)
+        self.decision_pub = ctx.publisher(DECISION_KEY)
+        self.robot = ExecutorRobot(ctx.bus, lockstep=self.cfg.lockstep, settle_steps=self.cfg.settle_steps)
         self.episodes = 0
+        self.busy = threading.Lock()
+        ctx.details["tasks"] = ",".join(self.capabilities)
         ctx.queryable(EPISODE_KEY, self.episode)
 
     def episode(self, request: policy_pb2.EpisodeRequest) -> policy_pb2.EpisodeStatus:
         """Run one episode to its end and return its final status."""
-        self.episodes += 1
-        status = policy_pb2.EpisodeStatus(
-            episode_id=self.episodes, outcome=policy_pb2.EPISODE_OUTCOME_RUNNING
-        )
-        if request.task != "motion-check":
-            status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED
-            status.error.code = common_pb2.ERROR_CODE_UNSUPPORTED
-            status.error.message = (
-                f"task {request.task!r} is not available yet; this build runs 'motion-check' "
-                "(untangling needs the simulator, perception and topology issues)"
+        status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
+        task = request.task or DEFAULT_TASK
+        try:
+            policy = make(task)
+        except UnknownTask as exc:
+            status.error.CopyFrom(common_pb2.Error(code=common_pb2.ERROR_CODE_UNSUPPORTED, message=str(exc)))
+            return status
+        if not self.busy.acquire(blocking=False):
+            status.error.CopyFrom(
+                common_pb2.Error(code=common_pb2.ERROR_CODE_BUSY, message="an episode is running")
             )
             return status
-        moves = request.max_actions or 3
-        draws = motion_check_moves(np.random.default_rng(request.seed))
-        total_setpoints = 0
-        plan: list[motion_pb2.MotionCommand | None] = [_home(), *([None] * moves), _home()]
-        for planned in plan:
-            # A random target the executor refuses as colliding (an arm through the other, the
-            # table or the body) moved nothing: draw another, as a user exercising the robot would.
-            for _ in range(REDRAWS if planned is None else 1):
-                command = next(draws) if planned is None else planned
-                motion = self.executor.run(command)
-                refused = not motion.ack.accepted and motion.ack.error.code == common_pb2.ERROR_CODE_COLLISION
-                if not (planned is None and refused):
-                    break
-                status.details.add(key="redrawn", value=motion.ack.error.message[:200])
-            status.actions += 1
-            status.last_action = command.WhichOneof("primitive")
-            if (
-                not motion.ack.accepted
-                or motion.result is None
-                or (motion.result.status != motion_pb2.MOTION_STATUS_SUCCEEDED)
-            ):
+        try:
+            self.episodes += 1
+            status.episode_id = self.episodes
+            status.outcome = policy_pb2.EPISODE_OUTCOME_RUNNING
+            spec = EpisodeSpec(
+                seed=request.seed, max_actions=request.max_actions, time_limit=self.cfg.time_limit
+            )
+            bus = self.ctx.bus
+            ports = Ports(
+                camera=SimCamera(bus),
+                perception=BusPerception(bus, self.cfg.tracer),
+                topology=BusTopology(bus),
+                robot=self.robot,
+                log=BusDecisionLog(self.decision_pub, self.status_pub, status, clock=time.time_ns),
+            )
+            log.info("episode %d: task %s, seed %d", status.episode_id, task, request.seed)
+            try:
+                report = policy.run(ports, spec)
+            except PortError as exc:
                 status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED
-                status.error.CopyFrom(motion.ack.error if not motion.ack.accepted else motion.result.error)
+                status.error.CopyFrom(common_pb2.Error(code=common_pb2.ERROR_CODE_TIMEOUT, message=str(exc)))
+                self.status_pub.put(status)
                 return status
-            if len(motion.setpoints) != motion.result.setpoints_sent:
-                status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED
-                status.error.code = common_pb2.ERROR_CODE_INTERNAL
-                status.error.message = (
-                    f"received {len(motion.setpoints)} of {motion.result.setpoints_sent} setpoints"
-                )
-                return status
-            total_setpoints += len(motion.setpoints)
-            self.status.put(status)
-        status.outcome = policy_pb2.EPISODE_OUTCOME_SUCCEEDED
-        status.details.add(key="setpoints", value=str(total_setpoints))
-        status.details.add(key="task", value="motion-check (joint moves only, no cable manipulation yet)")
-        self.status.put(status)
-        return status
+            status.outcome = (
+                policy_pb2.EPISODE_OUTCOME_SUCCEEDED
+                if report.outcome == "succeeded"
+                else policy_pb2.EPISODE_OUTCOME_FAILED
+            )
+            status.actions = report.actions
+            details = {
+                "task": task,
+                "reason": report.reason,
+                "verified": str(report.verified).lower(),
+                "message": report.message,
+                "compute_seconds": ",".join(f"{c:.3f}" for c in report.compute_seconds),
+                **report.details,
+            }
+            status.details.extend(common_pb2.KeyValue(key=k, value=v) for k, v in details.items())
+            if report.outcome != "succeeded":
+                status.error.CopyFrom(common_pb2.Error(code=common_pb2.ERROR_CODE_OK, message=report.message))
+            self.status_pub.put(status)
+            log.info(
+                "episode %d: %s (%s) after %d actions",
+                status.episode_id,
+                report.outcome,
+                report.reason,
+                report.actions,
+            )
+            return status
+        finally:
+            self.busy.release()
 
 
 def main() -> int:
     """Entry point of ``python -m services.policy``."""
-    return run_main(Policy)
+    return run_main(PolicyService)

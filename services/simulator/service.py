@@ -39,6 +39,7 @@ from services.runtime.registry import Declaration
 from services.runtime.replies import error_reply
 from services.simulator.world import CameraModel, GraspError, PhysicsParams, ScenarioError, World
 from services.simulator.world.grasp import quat_from_matrix
+from services.simulator.world.health import Health, HealthMonitor, placement
 from services.simulator.world.scenarios import SCENARIOS
 from services.simulator.world.truth import GroundTruth
 
@@ -88,6 +89,20 @@ def camera_to_proto(cam: CameraModel) -> camera_pb2.CameraModel:
         world_from_camera=pose,
         near=cam.near,
         far=cam.far,
+    )
+
+
+def health_to_proto(h: Health, off_table: bool, on_robot: bool) -> sim_pb2.SceneHealth:
+    return sim_pb2.SceneHealth(
+        max_joint_gap=h.max_joint_gap,
+        max_penetration=h.max_penetration,
+        max_cage_offset=h.max_cage_offset,
+        samples=h.samples,
+        cable_off_table=off_table,
+        cable_on_robot=on_robot,
+        max_grasp_force=h.max_grasp_force,
+        grasps_missed=h.grasps_missed,
+        grasps_made=h.grasps_made,
     )
 
 
@@ -148,6 +163,7 @@ class Simulator(Service):
         self._taken: OrderedDict[int, int] = OrderedDict()  # command id -> setpoints taken
         self._last_command = 0
         self._setpoint_taken = threading.Condition(self.lock)
+        self.health = HealthMonitor()
 
     # --- setup ----------------------------------------------------------------------------------
     def run(self, ctx: ServiceContext) -> None:
@@ -189,6 +205,7 @@ class Simulator(Service):
             if self.cfg.scenario:
                 with self.lock:
                     info = self.world.load(self.cfg.scenario, self.cfg.seed)
+                    self.health.reset()
                     self.ctx.details["scenario"] = f"{info.name}/{info.seed}"
         except ScenarioError as exc:
             log.error("start scenario not loaded: %s", exc)
@@ -237,6 +254,7 @@ class Simulator(Service):
         """Step physics (lock held) and publish the clock and the robot state."""
         t0 = time.perf_counter()
         self.world.step(steps)
+        self.health.stepped(self.world, steps)
         wall = time.perf_counter() - t0
         if wall > 0:
             self._rtf = steps / self.cfg.physics_rate / wall
@@ -274,6 +292,7 @@ class Simulator(Service):
                 info = self.world.load(name, req.seed)
             except ScenarioError as exc:
                 return error_reply(sim_pb2.ScenarioReply, E.ERROR_CODE_INTERNAL, str(exc))
+            self.health.reset()
             self.ctx.details["scenario"] = f"{info.name}/{info.seed}"
             self.clock_pub.put(self._clock())
             return sim_pb2.ScenarioReply(
@@ -320,7 +339,10 @@ class Simulator(Service):
             return error_reply(sim_pb2.GroundTruthReply, E.ERROR_CODE_BAD_IMAGE, self.camera_error)
         with self.lock:
             truth = self.world.ground_truth()
-            return sim_pb2.GroundTruthReply(truth=truth_to_proto(truth, self._header()))
+            msg = truth_to_proto(truth, self._header())
+            self.health.sample(self.world)
+            msg.health.CopyFrom(health_to_proto(self.health.health, *placement(self.world)))
+            return sim_pb2.GroundTruthReply(truth=msg)
 
     def on_step(self, req: sim_pb2.StepRequest) -> sim_pb2.StepReply:
         if not self.cfg.lockstep:
@@ -413,8 +435,10 @@ class Simulator(Service):
         try:
             g = w.grasp(arm, kind)
             radius = w.cables[g.cable].params.radius
+            self.health.health.grasps_made += 1
         except GraspError as exc:
             log.info("%s gripper closed on nothing: %s", arm, exc)
+            self.health.health.grasps_missed += 1
             radius = 0.0
         w.robot.set_fingers(arm, radius if kind == "pinch" else radius + 0.003)
 

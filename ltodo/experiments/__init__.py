@@ -1,0 +1,1 @@
+"""Experiments over whole episodes, scored by ground truth the policy never sees."""

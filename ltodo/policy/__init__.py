@@ -1,0 +1,12 @@
+"""Policies: the decision loops that turn perception into robot actions (no transport in here).
+
+- :mod:`ltodo.policy.ports`: what a policy talks through (camera, perception, topology, robot, a
+  decision log) and the plain data that crosses them;
+- :mod:`ltodo.policy.actions`: the primitives, as data;
+- :mod:`ltodo.policy.camera_model`, :mod:`ltodo.policy.grasp_planning`: pixels to grasp poses;
+- :mod:`ltodo.policy.base`: the policy family (base class, registry, episode spec and report);
+- :mod:`ltodo.policy.untangle`: appendix Figure 8; :mod:`ltodo.policy.motion_check`: a smoke test.
+
+Bring your own policy: subclass :class:`~ltodo.policy.base.Policy`, give it a ``task`` name,
+decorate it with :func:`~ltodo.policy.base.register` and import it from :func:`ltodo.policy.base.make`.
+"""

@@ -1,0 +1,95 @@
+"""Policies as one family: a base class, the ports they run on, what an episode reports, a registry.
+
+A policy is chosen by its task name (``untangle``, ``motion-check``); ``services/policy`` looks it
+up here, builds the ports over the bus and calls :meth:`Policy.run`. A new task is a subclass with a
+``task`` name, registered with :func:`register`; nothing in the service changes.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from ltodo.policy.ports import Camera, Decision, DecisionLog, Perception, Robot, Topology
+
+
+class UnknownTask(ValueError):
+    """No policy is registered under the requested task name."""
+
+
+@dataclass
+class Ports:
+    """Everything a policy may touch. Ground truth is not among them, by design."""
+
+    camera: Camera
+    perception: Perception
+    topology: Topology
+    robot: Robot
+    log: DecisionLog
+    clock: Callable[[], float] = time.monotonic
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What the caller asks of one episode: a seed for the policy's own random draws, an action
+    budget (0: the policy's default) and a wall-clock limit in seconds (0: the policy's default)."""
+
+    seed: int = 0
+    max_actions: int = 0
+    time_limit: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.max_actions < 0:
+            raise ValueError(f"max_actions must be >= 0, got {self.max_actions}")
+        if not (self.time_limit >= 0.0):  # also refuses NaN
+            raise ValueError(f"time_limit must be >= 0 s, got {self.time_limit}")
+
+
+@dataclass
+class EpisodeReport:
+    """How an episode ended. ``outcome``: ``succeeded`` or ``failed``; ``reason`` says why in a word
+    (``untangled``, ``action_limit``, ``time_limit``, ``manipulation_failure``, ``done``, ...)."""
+
+    outcome: str
+    reason: str
+    actions: int
+    message: str = ""
+    verified: bool = False
+    compute_seconds: list[float] = field(default_factory=list)  # capture to planned motion, per action
+    decisions: list[Decision] = field(default_factory=list)
+    details: dict[str, str] = field(default_factory=dict)
+
+
+class Policy(abc.ABC):
+    """One task's decision loop over :class:`Ports`."""
+
+    task: ClassVar[str]
+    default_actions: ClassVar[int] = 10
+
+    @abc.abstractmethod
+    def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
+        """Run one episode to its end."""
+
+
+POLICIES: dict[str, type[Policy]] = {}
+
+
+def register(cls: type[Policy]) -> type[Policy]:
+    """Class decorator: make ``cls`` available under ``cls.task``."""
+    if cls.task in POLICIES:
+        raise ValueError(f"task {cls.task!r} is registered twice")
+    POLICIES[cls.task] = cls
+    return cls
+
+
+def make(task: str) -> Policy:
+    """The policy for ``task``; :class:`UnknownTask` names the ones there are."""
+    import ltodo.policy.motion_check  # noqa: F401  (registers)
+    import ltodo.policy.untangle  # noqa: F401  (registers)
+
+    if task not in POLICIES:
+        raise UnknownTask(f"unknown task {task!r}; available: {', '.join(sorted(POLICIES))}")
+    return POLICIES[task]()

@@ -1,0 +1,536 @@
+"""The untangling loop of appendix Figure 8 and 7.3.7, over the ports of :mod:`ltodo.policy.ports`.
+
+Each iteration captures a frame and perceives it, then takes the first branch that applies:
+
+1. **no start**: perception found no endpoint to trace from. Perturb the cable near the last endpoint
+   seen (a seeded uniform draw in a 10 x 10 cm square) and look again.
+2. **exit**: a trace left the image (the workspace). Exposure move at the exit point, dragging the
+   cable towards the workspace centre.
+3. **retrace**: a trace started to follow cable it had already traced (a dense knot confuses it), or
+   ran out of steps. Partial cage-pinch dilation (5 cm) where it got lost, to loosen the knot.
+4. **knot**: every trace is complete and topology finds a knot in one of the cables. Full cage-pinch
+   dilation on its cage and pinch points.
+5. **unclear**: the traces are complete but topology could not give a verdict or grasps. With both
+   endpoints of the cable visible, endpoint separation (SGTM 2.0's reveal move); else a perturbation.
+6. **no knot**: no cable is knotted. The first time, verify (the paper's verification step): one
+   reveal move and a fresh perception pass must agree. When they do, stop: untangled.
+
+Choices the appendix leaves open, taken from what the project measured with perfect perception
+(``untangling-feasibility.md``): dilations of 12 cm (clean pulls; 20 cm tore the chain), a fixed
+*working end* (the cable is traced from the same end each time, so the cage stays between that end
+and the pinch and the same tail keeps being drawn out of the knot), re-chosen as the end nearer the
+knot when the knot type changes (two knots in series: the first one is gone), and about 12 actions.
+
+When the robot refuses a grasp (unreachable, colliding) nothing moved: the policy tries the hand
+turned half a turn, the other arm(s), then nearby points on the same cable, and says so in a
+decision each time. If nothing on or near the chosen points can be reached, it drags the cable
+point nearest them that can be reached towards the workspace centre (an exposure move), which
+brings the tangle into reach.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from ltodo.policy.actions import (
+    Action,
+    CagePinchDilation,
+    EndpointSeparation,
+    ExposureMove,
+    GraspPose,
+    Perturbation,
+)
+from ltodo.policy.base import EpisodeReport, EpisodeSpec, Policy, Ports, register
+from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
+from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, MotionOutcome, Traced
+
+
+@dataclass(frozen=True)
+class UntangleParameters:
+    """Tunables of the loop. Distances in metres, times in seconds, pixels where said.
+
+    Attributes:
+        max_actions: actions (primitives that moved the robot) per episode.
+        time_limit: wall-clock seconds per episode (perception, planning and motion).
+        dilation_distance: full cage-pinch dilation (12 cm: clean in the feasibility runs).
+        partial_distance: partial dilation after a retrace (the appendix's 5 cm).
+        perturb_half_width: half the side of the perturbation's random square (10 x 10 cm).
+        exposure_pull: how far an exposure move drags the exit point towards the centre.
+        workspace_centre: (x, y) the exposure move drags towards.
+        working_end_radius: pixels within which a detected endpoint is the working end again.
+        retrace_back: trace points between the two grasps of a partial dilation.
+        max_refusals: grasp alternatives tried per decision before falling back.
+        verify: run the verification reveal move before stopping.
+        separation_lift, separation_distance: the endpoint separation move.
+    """
+
+    max_actions: int = 12
+    time_limit: float = 900.0
+    dilation_distance: float = 0.12
+    partial_distance: float = 0.05
+    perturb_half_width: float = 0.05
+    exposure_pull: float = 0.10
+    workspace_centre: tuple[float, float] = (0.42, 0.0)
+    working_end_radius: float = 60.0
+    retrace_back: int = 12
+    max_refusals: int = 16
+    verify: bool = True
+    separation_lift: float = 0.15
+    separation_distance: float = 0.2
+
+
+class _Stop(Exception):
+    def __init__(self, report_fields: dict) -> None:
+        super().__init__(report_fields.get("reason", ""))
+        self.fields = report_fields
+
+
+@dataclass
+class _Seen:
+    """One perception pass and its analysis."""
+
+    frame: Frame
+    traced: Traced
+    topologies: list[CableTopology | None]  # per trace, None when not analysed or refused
+    errors: list[str]
+
+
+@register
+class Untangle(Policy):
+    """Appendix Figure 8, with grasp fallbacks, a working end and verification."""
+
+    task = "untangle"
+    default_actions = UntangleParameters.max_actions
+
+    def __init__(
+        self, params: UntangleParameters | None = None, geometry: GraspGeometry | None = None
+    ) -> None:
+        self.params = params or UntangleParameters()
+        self.geometry = geometry or GraspGeometry()
+
+    # --- the loop -----------------------------------------------------------------------------
+    def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
+        self.ports = ports
+        self.rng = np.random.default_rng(spec.seed)
+        self.max_actions = spec.max_actions or self.params.max_actions
+        self.time_limit = spec.time_limit or self.params.time_limit
+        self.t_start = ports.clock()
+        self.actions = 0
+        self.step = 0
+        self.decisions: list[Decision] = []
+        self.compute: list[float] = []
+        self.working_end: np.ndarray | None = None
+        self.last_endpoint: np.ndarray | None = None
+        self.knot_type = ""
+        self.verifying = False
+        try:
+            while True:
+                self._check_limits()
+                self._iterate()
+        except _Stop as stop:
+            f = stop.fields
+            return EpisodeReport(
+                outcome=f["outcome"],
+                reason=f["reason"],
+                actions=self.actions,
+                message=f.get("message", ""),
+                verified=f.get("verified", False),
+                compute_seconds=self.compute,
+                decisions=self.decisions,
+                details={"knot_type_seen": self.knot_type},
+            )
+
+    def _check_limits(self) -> None:
+        if self.actions >= self.max_actions:
+            self._finish(
+                "failed", "action_limit", f"{self.actions} actions and the cable is not verified untangled"
+            )
+        if self.ports.clock() - self.t_start > self.time_limit:
+            self._finish("failed", "time_limit", f"over {self.time_limit:.0f} s")
+
+    def _finish(self, outcome: str, reason: str, message: str, verified: bool = False) -> None:
+        self._decide("done" if outcome == "succeeded" else "stop", f"{reason}: {message}")
+        raise _Stop({"outcome": outcome, "reason": reason, "message": message, "verified": verified})
+
+    def _decide(self, branch: str, reason: str, **kw) -> Decision:
+        d = Decision(
+            self.step, self.actions, branch, reason, frame_stamp=getattr(self, "frame_stamp", 0), **kw
+        )
+        self.decisions.append(d)
+        self.ports.log.publish(d)
+        return d
+
+    def _iterate(self) -> None:
+        self.step += 1
+        t0 = self.ports.clock()
+        seen = self._perceive()
+        self.t_perceived = t0
+        traced = seen.traced
+        if len(traced.endpoints):
+            self.last_endpoint = traced.endpoints[0].copy()
+        traces = traced.traces
+        if not traces:
+            self._no_start(seen)
+            return
+        for tr in traces:
+            if tr.termination == "edge":
+                self._exit(seen, tr)
+                return
+        for tr in traces:
+            if tr.termination in ("retrace", "step_limit"):
+                self._retrace(seen, tr)
+                return
+        knotted = [i for i, t in enumerate(seen.topologies) if t is not None and t.knotted]
+        if knotted:
+            self._knot(seen, knotted[0])
+            return
+        if any(t is None for t in seen.topologies):
+            self._unclear(seen, "; ".join(seen.errors) or "no topology verdict")
+            return
+        self._no_knot(seen)
+
+    # --- perception ---------------------------------------------------------------------------
+    def _perceive(self, starts: np.ndarray | None = None) -> _Seen:
+        frame = self.ports.camera.capture()
+        self.frame_stamp = frame.stamp
+        traced = self.ports.perception.trace(frame, starts)
+        if starts is None and self.working_end is not None and traced.traces:
+            # Keep tracing from the working end: if the cable's trace starts elsewhere but one of
+            # the endpoints is the working end, trace again from it.
+            near = self._near_working_end(traced)
+            if near is not None and not self._starts_at(traced.traces, near):
+                again = self.ports.perception.trace(frame, near.reshape(1, 2))
+                if again.traces:
+                    rest = [t for t in traced.traces if not self._same_cable(t, again.traces[0])]
+                    traced = Traced([again.traces[0], *rest], traced.endpoints)
+        topologies: list[CableTopology | None] = []
+        errors: list[str] = []
+        if traced.traces and all(t.termination == "endpoint" for t in traced.traces):
+            for i, tr in enumerate(traced.traces):
+                others = [t for j, t in enumerate(traced.traces) if j != i]
+                try:
+                    topologies.append(self.ports.topology.analyze(frame, [tr, *others]))
+                except ValueError as exc:  # the topology port's refusal
+                    topologies.append(None)
+                    errors.append(f"trace {i}: {exc}")
+        else:
+            topologies = [None] * len(traced.traces)
+        seen = _Seen(frame, traced, topologies, errors)
+        self.seen = seen
+        kinds = [t.knot_type if t is not None else "?" for t in topologies]
+        self._decide(
+            "observe",
+            f"{len(traced.traces)} trace(s) ({', '.join(t.termination for t in traced.traces)}), "
+            f"{len(traced.endpoints)} endpoint(s), knots {kinds}",
+            traces=list(traced.traces),
+            details={"endpoints": str(len(traced.endpoints))},
+        )
+        return seen
+
+    def _near_working_end(self, traced: Traced) -> np.ndarray | None:
+        cands = [t.start for t in traced.traces] + [t.end for t in traced.traces] + list(traced.endpoints)
+        if not cands or self.working_end is None:
+            return None
+        d = [float(np.linalg.norm(c - self.working_end)) for c in cands]
+        k = int(np.argmin(d))
+        return np.asarray(cands[k]) if d[k] <= self.params.working_end_radius else None
+
+    def _starts_at(self, traces: list[CableTrace], pixel: np.ndarray) -> bool:
+        return any(float(np.linalg.norm(t.start - pixel)) <= self.params.working_end_radius for t in traces)
+
+    @staticmethod
+    def _same_cable(a: CableTrace, b: CableTrace, tol: float = 30.0) -> bool:
+        """Two traces of one cable from opposite ends: each one's start is the other's end."""
+        return bool(np.linalg.norm(a.start - b.end) < tol or np.linalg.norm(a.end - b.start) < tol)
+
+    # --- branches -----------------------------------------------------------------------------
+    def _no_start(self, seen: _Seen) -> None:
+        where = self.last_endpoint
+        if where is None:
+            # Figure 8 perturbs near the last endpoint; with none ever seen there is no cable in view
+            # to perturb, and grasping blindly would move the robot on nothing it perceived.
+            self._finish(
+                "failed", "no_cable", "no cable endpoint seen in the first frame; nothing to untangle"
+            )
+        planner = self._planner(seen.frame)
+        offset = self._perturb_offset()
+        path = np.asarray(where, dtype=float).reshape(1, 2)
+        grasp = planner.pose(path, 0)
+        self._act(
+            "no_start",
+            "no endpoint found to start a trace: perturb near the last endpoint seen and look again",
+            (Perturbation(g, offset) for g in alternatives(grasp)),
+        )
+
+    def _perturb_offset(self) -> tuple[float, float, float]:
+        h = self.params.perturb_half_width
+        dx, dy = self.rng.uniform(-h, h, 2)
+        return (float(dx), float(dy), 0.0)
+
+    def _exit(self, seen: _Seen, trace: CableTrace) -> None:
+        planner = self._planner(seen.frame)
+        path = trace.path
+        # the last trace point is at the image border; grasp a little inside it
+        i = max(len(path) - 1 - self.geometry.shift_step, 0)
+
+        def candidates() -> Iterator[Action]:
+            for j in planner.indices_near(path, i):
+                first = planner.pose(path, j)
+                for g in alternatives(first):
+                    yield ExposureMove(g, self._towards_centre(g.position, self.params.exposure_pull))
+
+        self._act("exit", "the trace leaves the workspace: exposure move at the exit point", candidates())
+
+    def _towards_centre(self, p, distance: float) -> tuple[float, float, float]:
+        c = np.array(self.params.workspace_centre, dtype=float)
+        xy = np.array(p[:2], dtype=float)
+        d = c - xy
+        n = float(np.linalg.norm(d))
+        step = d / n * min(distance, n) if n > 1e-9 else np.zeros(2)
+        return (float(xy[0] + step[0]), float(xy[1] + step[1]), float(p[2]))
+
+    def _retrace(self, seen: _Seen, trace: CableTrace) -> None:
+        planner = self._planner(seen.frame)
+        path = trace.path
+        cage_i = max(len(path) - 1 - self.geometry.shift_step, 0)
+        pinch_i = max(cage_i - self.params.retrace_back, 0)
+        why = "retraces its own cable" if trace.termination == "retrace" else "ran out of steps"
+        self._act(
+            "retrace",
+            f"the trace {why} inside a dense region: partial cage-pinch dilation "
+            f"({self.params.partial_distance * 100:.0f} cm) there",
+            self._dilations(planner, path, cage_i, pinch_i, self.params.partial_distance, partial=True),
+        )
+
+    def _knot(self, seen: _Seen, index: int) -> None:
+        topo = seen.topologies[index]
+        assert topo is not None
+        trace = seen.traced.traces[index]
+        changed = topo.knot_type != self.knot_type
+        if self.working_end is None or changed:
+            self.working_end = self._choose_working_end(trace, topo)
+            if not np.allclose(self.working_end, trace.start):
+                # the grasps are found along the trace from its start: trace from the working end
+                self.knot_type = topo.knot_type
+                self._decide(
+                    "working_end",
+                    f"knot {topo.knot_type}: the end nearer the knot becomes the working end; trace from it",
+                    knot_type=topo.knot_type,
+                )
+                seen = self._perceive()
+                traced = seen.traced
+                if (
+                    not traced.traces
+                    or traced.traces[0].termination != "endpoint"
+                    or seen.topologies[0] is None
+                ):
+                    return  # the next iteration takes the branch this view calls for
+                if not seen.topologies[0].knotted:
+                    return
+                topo, trace = seen.topologies[0], traced.traces[0]
+        self.knot_type = topo.knot_type
+        self.verifying = False
+        cage, pinch = topo.grasp("cage"), topo.grasp("pinch")
+        if cage is None or pinch is None:
+            self._unclear(seen, f"knot {topo.knot_type} but no cage and pinch points")
+            return
+        planner = self._planner(seen.frame)
+        self._act(
+            "knot",
+            f"knot {topo.knot_type or '?'} ({topo.crossings} crossings): full cage-pinch dilation "
+            f"({self.params.dilation_distance * 100:.0f} cm)",
+            self._dilations(
+                planner, trace.path, cage.trace_index, pinch.trace_index, self.params.dilation_distance
+            ),
+            knot_type=topo.knot_type,
+            grasps=list(topo.grasps),
+        )
+
+    def _choose_working_end(self, trace: CableTrace, topo: CableTopology) -> np.ndarray:
+        """The end nearer the knot along the cable (the knot's grasps mark where it is)."""
+        idx = [g.trace_index for g in topo.grasps]
+        if not idx:
+            return trace.start.copy()
+        mid = float(np.mean(idx))
+        return trace.start.copy() if mid <= (len(trace.path) - 1) / 2 else trace.end.copy()
+
+    def _unclear(self, seen: _Seen, why: str) -> None:
+        traces = seen.traced.traces
+        planner = self._planner(seen.frame)
+        if traces and traces[0].termination == "endpoint":
+            a, b = traces[0].start, traces[0].end
+            self._act(
+                "unclear",
+                f"{why}; both endpoints visible: endpoint separation",
+                self._separations(planner, a, b),
+            )
+            return
+        where = self.last_endpoint if self.last_endpoint is not None else traces[0].start
+        grasp = planner.pose(np.asarray(where).reshape(1, 2), 0)
+        offset = self._perturb_offset()
+        self._act(
+            "unclear",
+            f"{why}; perturb near an endpoint",
+            (Perturbation(g, offset) for g in alternatives(grasp)),
+        )
+
+    def _no_knot(self, seen: _Seen) -> None:
+        kinds = [t.knot_type for t in seen.topologies if t is not None]
+        if not self.params.verify or self.verifying:
+            self._finish(
+                "succeeded",
+                "untangled",
+                f"no knot in {len(kinds)} cable(s) ({', '.join(kinds)})"
+                + (", and the verification pass agrees" if self.verifying else ""),
+                verified=self.verifying,
+            )
+        self.verifying = True
+        planner = self._planner(seen.frame)
+        tr = seen.traced.traces[0]
+        self._act(
+            "verify",
+            "no knot found: verification reveal move (endpoint separation), then a fresh perception pass",
+            self._separations(planner, tr.start, tr.end),
+        )
+
+    # --- actions ------------------------------------------------------------------------------
+    def _planner(self, frame: Frame) -> GraspPlanner:
+        return GraspPlanner(frame.camera, frame.depth, self.geometry)
+
+    def _dilations(
+        self,
+        planner: GraspPlanner,
+        path: np.ndarray,
+        cage_i: int,
+        pinch_i: int,
+        distance: float,
+        partial: bool = False,
+    ) -> Iterator[Action]:
+        """Dilation candidates: the points as found, arms by side (then swapped), hands turned,
+        then nearby points on the cable."""
+        for ci in planner.indices_near(path, cage_i):
+            for pi in planner.indices_near(path, pinch_i)[:2]:
+                cage = planner.pose(path, ci)
+                pinch = planner.pose(path, pi)
+                arms = ("left", "right") if cage.position[1] >= pinch.position[1] else ("right", "left")
+                for ca, pa in (arms, arms[::-1]):
+                    for cflip in (False, True):
+                        for pflip in (False, True):
+                            c = cage.with_arm(ca)
+                            p = pinch.with_arm(pa)
+                            yield CagePinchDilation(
+                                c.flipped() if cflip else c, p.flipped() if pflip else p, distance, partial
+                            )
+
+    def _separations(self, planner: GraspPlanner, a: np.ndarray, b: np.ndarray) -> Iterator[Action]:
+        path = np.vstack([a, b])
+        ga, gb = planner.pose(path, 0), planner.pose(path, 1)
+        left, right = (ga, gb) if ga.position[1] >= gb.position[1] else (gb, ga)
+        for lf in (False, True):
+            for rf in (False, True):
+                lg, rg = left.with_arm("left"), right.with_arm("right")
+                yield EndpointSeparation(
+                    lg.flipped() if lf else lg,
+                    rg.flipped() if rf else rg,
+                    self.params.separation_lift,
+                    self.params.separation_distance,
+                )
+
+    def _act(self, branch: str, reason: str, candidates: Iterable[Action], **kw) -> MotionOutcome:
+        """Run the first candidate the robot accepts; say each refusal; fall back to dragging the
+        cable into reach when none is accepted."""
+        first: Action | None = None
+        for tried, action in enumerate(candidates, start=1):
+            first = first or action
+            if tried > self.params.max_refusals:
+                break
+            outcome = self._run(
+                branch, reason if tried == 1 else f"{reason} (alternative {tried})", action, **kw
+            )
+            if outcome.status != "refused":
+                return outcome
+            self._decide(
+                "refused",
+                f"{action.name} refused ({outcome.code}: {outcome.message}); trying another",
+                action=action,
+                outcome=outcome,
+            )
+        return self._into_reach(branch, first)
+
+    def _run(self, branch: str, reason: str, action: Action, **kw) -> MotionOutcome:
+        decided = self.ports.clock()
+        self._decide(branch, reason, action=action, **kw)
+        outcome = self.ports.robot.run(action)
+        if outcome.status == "refused":
+            return outcome
+        self.actions += 1
+        # compute per action: from the capture of this iteration to the accepted (planned) motion
+        planned_at = decided + outcome.planning_seconds
+        self.compute.append(max(planned_at - self.t_perceived, 0.0))
+        self._decide(
+            "outcome",
+            f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
+            action=action,
+            outcome=outcome,
+        )
+        if outcome.status == "failed":
+            self._finish(
+                "failed", "manipulation_failure", f"{action.name} failed: {outcome.code} {outcome.message}"
+            )
+        return outcome
+
+    def _into_reach(self, branch: str, first: Action | None) -> MotionOutcome:
+        """Nothing near the chosen points could be grasped: drag the nearest reachable cable point
+        towards the workspace centre, so the next view has the tangle in reach."""
+        target = _grasp_of(first)
+        frame_traces = self.seen.traced.traces
+        if target is None or not frame_traces:
+            self._finish("failed", "manipulation_failure", f"{branch}: no grasp could be planned")
+        self._decide(
+            "into_reach",
+            f"{branch}: every grasp near the chosen points was refused; drag the cable into reach",
+        )
+        # Points along every trace, nearest the intended grasp first (by pixel distance on the image).
+        frame = self.seen.frame
+        planner = self._planner(frame)
+        goal = frame.camera.project(np.array([target.position]))[0]
+        cands: list[tuple[float, np.ndarray, int]] = []
+        for tr in frame_traces:
+            for i in range(0, len(tr.path), max(self.geometry.shift_step, 1) * 2):
+                cands.append((float(np.linalg.norm(tr.path[i] - goal)), tr.path, i))
+        cands.sort(key=lambda c: c[0])
+        tried = 0
+        for _dist, path, i in cands:
+            if tried >= self.params.max_refusals:
+                break
+            g = planner.pose(path, i)
+            for alt in list(alternatives(g))[::2]:  # each arm once, as planned
+                tried += 1
+                action = ExposureMove(alt, self._towards_centre(alt.position, self.params.exposure_pull))
+                outcome = self.ports.robot.run(action)
+                if outcome.status == "refused":
+                    continue
+                self.actions += 1
+                self._decide(
+                    "outcome", f"{action.name} (into reach): {outcome.status}", action=action, outcome=outcome
+                )
+                if outcome.status == "failed":
+                    self._finish("failed", "manipulation_failure", f"{action.name} failed: {outcome.message}")
+                return outcome
+        self._finish(
+            "failed", "unreachable", f"{branch}: no point of the cable near the grasp could be reached"
+        )
+        raise AssertionError("unreachable")  # _finish raises
+
+
+def _grasp_of(action: Action | None) -> GraspPose | None:
+    if action is None:
+        return None
+    for name in ("cage", "grasp", "left"):
+        g = getattr(action, name, None)
+        if isinstance(g, GraspPose):
+            return g
+    return None

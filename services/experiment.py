@@ -1,0 +1,212 @@
+"""Episodes run end to end over the bus and scored by the simulator's ground truth.
+
+:func:`run_episode` is what ``ltodo episode`` and ``ltodo experiment untangle`` do for each trial:
+load a seeded scenario (``ltodo/sim/scenario``), read its ground truth, ask the policy for an
+episode (``ltodo/policy/episode``) while following its decisions (``ltodo/policy/decision``),
+then read the ground truth again. The policy itself never sees ground truth; only this scorer
+does. :func:`run_experiment` repeats it over a tier and writes the Table-10-shaped results to
+``EXPERIMENTS.md`` (:mod:`ltodo.experiments.untangling` scores and formats).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+from ltodo.experiments import untangling as U
+from ltodo_msgs import policy_pb2, sim_pb2
+from services.runtime.bus import Bus, BusError
+
+RESULTS = Path(__file__).resolve().parents[1] / "EXPERIMENTS.md"
+HEADER = (
+    "# Experiments\n\nWritten by `ltodo experiment untangle` (one section per tier, the latest run); "
+    "do not edit by hand.\nScored by the simulator's ground truth, which the policy never reads.\n"
+)
+
+
+class ExperimentError(ValueError):
+    """A request the runner refuses before anything moves (unknown tier, no cable, ...)."""
+
+
+def _truth(bus: Bus) -> sim_pb2.GroundTruth:
+    (reply,) = bus.query(
+        "ltodo/sim/ground_truth", sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruthReply, timeout=60
+    )
+    return reply.truth
+
+
+def load_scenario(bus: Bus, scenario: str, seed: int) -> sim_pb2.ScenarioReply:
+    """Load ``scenario`` / ``seed``; :class:`ExperimentError` for an unknown one or one with no cable."""
+    try:
+        (reply,) = bus.query(
+            "ltodo/sim/scenario",
+            sim_pb2.ScenarioRequest(name=scenario, seed=seed),
+            sim_pb2.ScenarioReply,
+            timeout=120,
+        )
+    except BusError as exc:
+        raise ExperimentError(f"scenario {scenario!r} seed {seed}: {exc}") from exc
+    if reply.cable_count == 0:
+        raise ExperimentError(f"scenario {scenario!r} seed {seed} has no cable: nothing to untangle")
+    return reply
+
+
+class EpisodeRunner:
+    """Runs scored episodes on one bus; follows ``ltodo/policy/decision`` with one subscription."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self._lock = threading.Lock()
+        self._decisions: list[policy_pb2.PolicyDecision] = []
+        self.on_decision: Callable[[policy_pb2.PolicyDecision], None] | None = None
+        bus.subscribe("ltodo/policy/decision", policy_pb2.PolicyDecision, self._got)
+
+    def _got(self, msg: policy_pb2.PolicyDecision, _key: str) -> None:
+        with self._lock:
+            self._decisions.append(msg)
+        if self.on_decision is not None:
+            self.on_decision(msg)
+
+    def run(
+        self,
+        tier: str,
+        scenario: str,
+        seed: int,
+        max_actions: int,
+        task: str = "untangle",
+        timeout: float = 1200.0,
+    ) -> tuple[U.EpisodeResult, policy_pb2.EpisodeStatus, list[policy_pb2.PolicyDecision]]:
+        """One scored episode (see the module docs)."""
+        if max_actions < 1:
+            raise ExperimentError(f"an episode needs at least one action, got max_actions={max_actions}")
+        bus = self.bus
+        load_scenario(bus, scenario, seed)
+        start = _truth(bus)
+        with self._lock:
+            self._decisions = []
+        t0 = time.monotonic()
+        request = policy_pb2.EpisodeRequest(task=task, scenario=scenario, seed=seed, max_actions=max_actions)
+        error = ""
+        try:
+            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
+        except BusError as exc:
+            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
+            error = str(exc)
+        wall = time.monotonic() - t0
+        if status.error.code:
+            error = status.error.message
+        end = _truth(bus)
+        details = {kv.key: kv.value for kv in status.details}
+        h = end.health
+        result = U.EpisodeResult(
+            tier=tier,
+            scenario=scenario,
+            seed=seed,
+            initial_types=[c.knot_type for c in start.cables],
+            final_types=[c.knot_type for c in end.cables],
+            health=U.Health(
+                max_joint_gap=h.max_joint_gap,
+                max_penetration=h.max_penetration,
+                max_cage_offset=h.max_cage_offset,
+                cable_off_table=h.cable_off_table,
+                cable_on_robot=h.cable_on_robot,
+                grasps_missed=h.grasps_missed,
+                grasps_made=h.grasps_made,
+            ),
+            stop_reason=details.get("reason", "error"),
+            verified=details.get("verified") == "true",
+            actions=status.actions,
+            sim_seconds=(end.header.stamp_ns - start.header.stamp_ns) / 1e9,
+            wall_seconds=wall,
+            compute_seconds=[float(x) for x in details.get("compute_seconds", "").split(",") if x],
+            error=error,
+        )
+        with self._lock:
+            return result, status, list(self._decisions)
+
+
+def describe(d: policy_pb2.PolicyDecision) -> str:
+    """One line for a decision, as ``ltodo episode`` prints them."""
+    prim = d.command.WhichOneof("primitive") if d.HasField("command") else None
+    extra = f" -> {prim}" if prim and d.branch not in ("outcome", "refused") else ""
+    return f"[{d.step:>2} | {d.actions:>2} actions] {d.branch:<11} {d.reason}{extra}"
+
+
+def episode_rows(results: list[U.EpisodeResult]) -> str:
+    lines = [
+        "| scenario | seed | at start | at end | actions | policy stopped | verified | mode | note |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        s = U.score(r)
+        lines.append(
+            f"| {r.scenario} | {r.seed} | {', '.join(r.initial_types)} | {', '.join(r.final_types)} "
+            f"| {r.actions} "
+            f"| {r.stop_reason} | {'yes' if r.verified else 'no'} | {s.mode or '-'} | {s.note} |"
+        )
+    return "\n".join(lines)
+
+
+def write_results(
+    tier: str, summary: U.TierSummary, results: list[U.EpisodeResult], argv: str, path: Path = RESULTS
+) -> None:
+    from benchmarks.results import write_section
+
+    body = (
+        f"### Untangling, tier {tier} ({', '.join(U.TIERS[tier])})\n\n"
+        f"`{argv}`\n\n{U.table([summary])}\n\n<details><summary>episodes</summary>\n\n{episode_rows(results)}\n\n"
+        "</details>\n"
+    )
+    if not path.exists():
+        path.write_text(HEADER)
+    write_section(f"untangle-{tier}", body, path=path, mirror=None)
+
+
+def run_experiment(
+    bus: Bus,
+    tier: str,
+    trials: int,
+    seed: int,
+    max_actions: int,
+    progress: bool = True,
+    jsonl: Path | None = None,
+) -> tuple[U.TierSummary, list[U.EpisodeResult]]:
+    """``trials`` seeded episodes of ``tier`` (seeds ``seed .. seed + trials - 1``)."""
+    if tier not in U.TIERS:
+        raise ExperimentError(f"unknown tier {tier!r}; tiers: {', '.join(U.TIERS)}")
+    if trials < 1:
+        raise ExperimentError(f"trials must be >= 1, got {trials}")
+    from tqdm import tqdm
+
+    runner = EpisodeRunner(bus)
+    results: list[U.EpisodeResult] = []
+    bar = tqdm(
+        range(trials), desc=f"untangle {tier}", unit="episode", disable=not (progress and sys.stderr.isatty())
+    )
+    for k in bar:
+        scenario = U.scenario_for(tier, k)
+        result, _status, decisions = runner.run(tier, scenario, seed + k, max_actions)
+        results.append(result)
+        s = U.score(result)
+        done = sum(U.score(r).first_knot for r in results)
+        bar.set_postfix_str(f"first knot {done}/{len(results)}")
+        line = (
+            f"{tier} {scenario} seed {seed + k}: {', '.join(result.initial_types)} -> "
+            f"{', '.join(result.final_types)}, {result.actions} actions, {result.stop_reason}, "
+            f"mode {s.mode or '-'} ({s.note}), {result.wall_seconds:.0f} s"
+        )
+        if bar.disable:
+            print(line, flush=True)
+        else:
+            tqdm.write(line)
+        if jsonl is not None:
+            with jsonl.open("a") as f:
+                f.write(
+                    json.dumps({**asdict(result), "score": asdict(s), "decisions": len(decisions)}) + "\n"
+                )
+    return U.summarise(tier, results), results

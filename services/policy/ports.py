@@ -1,0 +1,330 @@
+"""The policy's ports (:mod:`ltodo.policy.ports`) played over the bus.
+
+- :class:`SimCamera`: ``ltodo/sim/capture`` (RGB + depth and the camera model);
+- :class:`BusPerception`: ``ltodo/perception/trace``;
+- :class:`BusTopology`: ``ltodo/topology/analyze``;
+- :class:`ExecutorRobot`: ``ltodo/executor/command`` (via :class:`ExecutorClient`), then, in lockstep
+  simulation, ``ltodo/sim/step`` once the motion's last setpoint is taken plus a settle;
+- :class:`BusDecisionLog`: ``ltodo/policy/decision``.
+
+Each translates messages and nothing else; none of them reads ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ltodo.policy import actions as A
+from ltodo.policy.camera_model import PinholeCamera
+from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, GraspPixel, MotionOutcome, Traced
+from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, sim_pb2, topology_pb2, trace_pb2
+from services.executor_client import ExecutorClient
+from services.runtime.bus import Bus, BusError
+from services.simulator.client import step_after
+
+TERMINATIONS = {
+    trace_pb2.TRACE_TERMINATION_ENDPOINT: "endpoint",
+    trace_pb2.TRACE_TERMINATION_EDGE: "edge",
+    trace_pb2.TRACE_TERMINATION_RETRACE: "retrace",
+    trace_pb2.TRACE_TERMINATION_STEP_LIMIT: "step_limit",
+}
+TERMINATION_CODES = {v: k for k, v in TERMINATIONS.items()}
+ARMS = {"left": motion_pb2.ARM_LEFT, "right": motion_pb2.ARM_RIGHT}
+
+
+class PortError(RuntimeError):
+    """A service behind a port did not answer usefully (the episode cannot go on)."""
+
+
+def _v2(xy) -> common_pb2.Vector2:
+    return common_pb2.Vector2(x=float(xy[0]), y=float(xy[1]))
+
+
+def _v3(p) -> common_pb2.Vector3:
+    return common_pb2.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+# --- camera -----------------------------------------------------------------------------------
+def camera_from_proto(cam: camera_pb2.CameraModel) -> PinholeCamera:
+    q = cam.world_from_camera.orientation
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    p = cam.world_from_camera.position
+    pose[:3, 3] = (p.x, p.y, p.z)
+    return PinholeCamera(int(cam.width), int(cam.height), cam.fx, cam.fy, cam.cx, cam.cy, pose)
+
+
+def frame_from_proto(frame: camera_pb2.Frame) -> Frame:
+    """A :class:`Frame` from a capture with RGB and depth; :class:`PortError` when one is missing
+    or the wrong size for the camera model."""
+    cam = camera_from_proto(frame.camera)
+    w, h = cam.width, cam.height
+    rgb, depth = frame.rgb, frame.depth
+    if rgb.format != camera_pb2.PIXEL_FORMAT_RGB8 or len(rgb.data) != (rgb.step or 3 * w) * h:
+        raise PortError(f"capture has no {w} x {h} RGB8 image")
+    if depth.format != camera_pb2.PIXEL_FORMAT_DEPTH32F or len(depth.data) != (depth.step or 4 * w) * h:
+        raise PortError(f"capture has no {w} x {h} depth image")
+    rows = np.frombuffer(rgb.data, np.uint8).reshape(h, rgb.step or 3 * w)[:, : 3 * w].reshape(h, w, 3)
+    d = np.frombuffer(depth.data, "<f4").reshape(h, (depth.step or 4 * w) // 4)[:, :w]
+    return Frame(np.ascontiguousarray(rows), np.ascontiguousarray(d), cam, stamp=int(frame.header.stamp_ns))
+
+
+class SimCamera:
+    """The simulator's overhead camera (``ltodo/sim/capture``)."""
+
+    def __init__(self, bus: Bus, timeout: float = 30.0) -> None:
+        self.bus, self.timeout = bus, timeout
+
+    def capture(self) -> Frame:
+        req = camera_pb2.CaptureRequest(with_depth=True)
+        try:
+            (reply,) = self.bus.query("ltodo/sim/capture", req, camera_pb2.CaptureReply, timeout=self.timeout)
+        except BusError as exc:
+            raise PortError(f"capture: {exc}") from exc
+        return frame_from_proto(reply.frame)
+
+
+def image_to_proto(rgb: np.ndarray) -> camera_pb2.Image:
+    h, w, _ = rgb.shape
+    return camera_pb2.Image(
+        width=w,
+        height=h,
+        format=camera_pb2.PIXEL_FORMAT_RGB8,
+        step=3 * w,
+        data=np.ascontiguousarray(rgb).tobytes(),
+    )
+
+
+def trace_to_proto(t: CableTrace, index: int = 0) -> trace_pb2.Trace:
+    return trace_pb2.Trace(
+        cable_index=index,
+        points=[trace_pb2.TracePoint(pixel=_v2(p), confidence=1.0) for p in t.path],
+        termination=TERMINATION_CODES[t.termination],
+    )
+
+
+# --- perception and topology ------------------------------------------------------------------
+class BusPerception:
+    """``ltodo/perception/trace`` with the learned tracer (or what ``tracer`` names)."""
+
+    def __init__(self, bus: Bus, tracer: str = "learned", timeout: float = 30.0) -> None:
+        kinds = {"learned": trace_pb2.TRACER_KIND_LEARNED, "analytic": trace_pb2.TRACER_KIND_ANALYTIC}
+        if tracer not in kinds:
+            raise ValueError(f"tracer must be learned or analytic, got {tracer!r}")
+        self.bus, self.kind, self.timeout = bus, kinds[tracer], timeout
+
+    def trace(self, frame: Frame, starts: np.ndarray | None = None) -> Traced:
+        req = trace_pb2.TraceRequest(image=image_to_proto(frame.rgb), tracer=self.kind)
+        if starts is not None:
+            req.start_pixels.extend(_v2(s) for s in np.asarray(starts, float).reshape(-1, 2))
+        try:
+            (reply,) = self.bus.query(
+                "ltodo/perception/trace", req, trace_pb2.TraceReply, timeout=self.timeout
+            )
+        except BusError as exc:
+            raise PortError(f"trace: {exc}") from exc
+        traces = [
+            CableTrace(
+                np.array([(p.pixel.x, p.pixel.y) for p in t.points]).reshape(-1, 2),
+                TERMINATIONS[t.termination],
+            )
+            for t in reply.traces
+            if t.termination in TERMINATIONS and len(t.points) >= 2
+        ]
+        return Traced(traces, np.array([(e.x, e.y) for e in reply.endpoints]).reshape(-1, 2))
+
+
+class BusTopology:
+    """``ltodo/topology/analyze``; a refusal (no verdict, a bad trace) becomes ``ValueError``, which
+    the policy treats as an unclear state."""
+
+    def __init__(self, bus: Bus, timeout: float = 30.0) -> None:
+        self.bus, self.timeout = bus, timeout
+
+    def analyze(self, frame: Frame, traces: list[CableTrace]) -> CableTopology:
+        req = topology_pb2.TopologyRequest(
+            traces=[trace_to_proto(t, i) for i, t in enumerate(traces)], image=image_to_proto(frame.rgb)
+        )
+        try:
+            (reply,) = self.bus.query(
+                "ltodo/topology/analyze", req, topology_pb2.TopologyReply, timeout=self.timeout
+            )
+        except BusError as exc:
+            raise ValueError(str(exc)) from exc
+        kinds = {topology_pb2.GRASP_KIND_CAGE: "cage", topology_pb2.GRASP_KIND_PINCH: "pinch"}
+        grasps = [
+            GraspPixel(kinds[g.kind], (g.pixel.x, g.pixel.y), int(g.trace_index))
+            for g in reply.grasps
+            if g.kind in kinds
+        ]
+        return CableTopology(bool(reply.knotted), reply.knot_type, len(reply.cancelled), grasps)
+
+
+# --- robot ------------------------------------------------------------------------------------
+def _pose(g: A.GraspPose) -> common_pb2.Pose:
+    """Top-down tool pose: tool z down, the fingers' closing axis (tool x) at ``yaw`` about world z."""
+    q = (Rotation.from_euler("z", g.yaw) * Rotation.from_euler("x", math.pi)).as_quat()
+    return common_pb2.Pose(
+        position=_v3(g.position), orientation=common_pb2.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
+    )
+
+
+def _target(g: A.GraspPose) -> motion_pb2.GraspTarget:
+    return motion_pb2.GraspTarget(arm=ARMS[g.arm], pose=_pose(g))
+
+
+def command_for(action: A.Action) -> motion_pb2.MotionCommand:
+    """The ``MotionCommand`` of a policy action."""
+    if isinstance(action, A.CagePinchDilation):
+        return motion_pb2.MotionCommand(
+            cage_pinch_dilation=motion_pb2.CagePinchDilation(
+                cage=_target(action.cage),
+                pinch=_target(action.pinch),
+                distance=action.distance,
+                partial=action.partial,
+            )
+        )
+    if isinstance(action, A.EndpointSeparation):
+        return motion_pb2.MotionCommand(
+            endpoint_separation=motion_pb2.EndpointSeparation(
+                left=_pose(action.left),
+                right=_pose(action.right),
+                lift=action.lift,
+                separation=action.separation,
+            )
+        )
+    if isinstance(action, A.ExposureMove):
+        return motion_pb2.MotionCommand(
+            exposure_move=motion_pb2.ExposureMove(grasp=_target(action.grasp), place=_v3(action.place))
+        )
+    if isinstance(action, A.Perturbation):
+        return motion_pb2.MotionCommand(
+            perturbation=motion_pb2.Perturbation(grasp=_target(action.grasp), offset=_v3(action.offset))
+        )
+    if isinstance(action, A.JointMove):
+        return motion_pb2.MotionCommand(
+            joint_move=motion_pb2.JointMove(
+                arm=motion_pb2.ARM_BOTH,
+                left=motion_pb2.JointVector(values=list(action.left)),
+                right=motion_pb2.JointVector(values=list(action.right)),
+                speed_scale=action.speed_scale,
+            )
+        )
+    if isinstance(action, A.Home):
+        return motion_pb2.MotionCommand(home=motion_pb2.Home(arm=motion_pb2.ARM_BOTH))
+    raise TypeError(f"no motion command for {type(action).__name__}")
+
+
+def _code(err: common_pb2.Error) -> str:
+    return common_pb2.ErrorCode.Name(err.code).removeprefix("ERROR_CODE_") if err.code else ""
+
+
+class ExecutorRobot:
+    """The executor, and in lockstep simulation the simulator's clock.
+
+    ``settle_steps``: physics steps run after each motion's last setpoint (lockstep only), so the
+    cable has come to rest before the next capture, as it would have on a real table by the time
+    the arm is out of the way. ``lockstep`` False (a real robot, or a free-running simulator):
+    no stepping, the motion's end is the result."""
+
+    def __init__(
+        self, bus: Bus, lockstep: bool = True, settle_steps: int = 250, timeout: float = 120.0
+    ) -> None:
+        self.client = ExecutorClient(bus)
+        self.bus, self.lockstep, self.settle_steps, self.timeout = bus, lockstep, settle_steps, timeout
+        self.commands: list[motion_pb2.MotionCommand] = []  # the last command sent, for decisions
+
+    def run(self, action: A.Action) -> MotionOutcome:
+        command = command_for(action)
+        self.last_command = command
+        t0 = time.monotonic()
+        try:
+            ack = self.client.submit(command)
+        except BusError as exc:
+            return MotionOutcome("failed", "TIMEOUT", f"executor did not answer: {exc}")
+        planned = time.monotonic() - t0
+        if not ack.accepted:
+            return MotionOutcome("refused", _code(ack.error), ack.error.message, planning_seconds=planned)
+        motion = self.client.wait(ack.command_id, self.timeout)
+        if motion is None:
+            return MotionOutcome(
+                "failed", "TIMEOUT", f"no result within {self.timeout} s", planning_seconds=planned
+            )
+        result = motion.result
+        if self.lockstep:
+            try:
+                step_after(self.bus, result, steps=self.settle_steps, timeout=self.timeout)
+            except BusError as exc:
+                return MotionOutcome("failed", "TIMEOUT", f"simulator: {exc}", result.duration, planned)
+        if result.status == motion_pb2.MOTION_STATUS_SUCCEEDED:
+            return MotionOutcome("succeeded", "", "", result.duration, planned)
+        if result.status == motion_pb2.MOTION_STATUS_CANCELLED:
+            return MotionOutcome(
+                "stopped", _code(result.error), result.error.message, result.duration, planned
+            )
+        return MotionOutcome("failed", _code(result.error), result.error.message, result.duration, planned)
+
+
+# --- decisions ----------------------------------------------------------------------------------
+def decision_to_proto(d: Decision, episode_id: int) -> policy_pb2.PolicyDecision:
+    msg = policy_pb2.PolicyDecision(
+        episode_id=episode_id,
+        step=d.step,
+        actions=d.actions,
+        branch=d.branch,
+        reason=d.reason,
+        knot_type=d.knot_type,
+        compute_seconds=d.compute_seconds,
+        frame_stamp_ns=d.frame_stamp,
+        details=[common_pb2.KeyValue(key=k, value=v) for k, v in d.details.items()],
+    )
+    if d.action is not None:
+        msg.command.CopyFrom(command_for(d.action))
+    msg.traces.extend(trace_to_proto(t, i) for i, t in enumerate(d.traces))
+    kinds = {"cage": topology_pb2.GRASP_KIND_CAGE, "pinch": topology_pb2.GRASP_KIND_PINCH}
+    msg.grasps.extend(
+        topology_pb2.GraspPoint(kind=kinds[g.kind], pixel=_v2(g.pixel), trace_index=g.trace_index)
+        for g in d.grasps
+    )
+    if d.outcome is not None:
+        msg.outcome = d.outcome.status
+        if d.outcome.code:
+            code = getattr(common_pb2, f"ERROR_CODE_{d.outcome.code}", common_pb2.ERROR_CODE_INTERNAL)
+            msg.error.CopyFrom(common_pb2.Error(code=code, message=d.outcome.message))
+    return msg
+
+
+class BusDecisionLog:
+    """Publishes each decision on ``ltodo/policy/decision`` and keeps the episode's status current."""
+
+    def __init__(self, decisions, status, episode: policy_pb2.EpisodeStatus, clock=None) -> None:
+        self.decisions_pub, self.status_pub, self.status = decisions, status, episode
+        self.clock = clock
+
+    def publish(self, decision: Decision) -> None:
+        msg = decision_to_proto(decision, self.status.episode_id)
+        if self.clock is not None:
+            msg.header.stamp_ns = self.clock()
+        self.decisions_pub.put(msg)
+        self.status.actions = decision.actions
+        if decision.action is not None:
+            self.status.last_action = decision.action.name
+        self.status_pub.put(self.status)
+
+
+__all__ = [
+    "BusDecisionLog",
+    "BusPerception",
+    "BusTopology",
+    "ExecutorRobot",
+    "PortError",
+    "SimCamera",
+    "command_for",
+    "decision_to_proto",
+    "frame_from_proto",
+    "sim_pb2",
+]

@@ -1,0 +1,115 @@
+"""The episode's physics checks, tracked while physics runs: what makes an episode invalid.
+
+A knot "undone" by tearing the capsule chain (a joint gap over about 10 mm), by a cage that lost
+its cable, or by strands pushed through each other is not undone. :class:`HealthMonitor` samples
+:meth:`World.checks` and the cages every ``every`` physics steps and keeps the worst values since the
+scenario was loaded; :func:`placement` says where the cables are now (off the table, on the robot).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.simulator.world import grasp as grasps
+
+# The camera's workspace on the table (assets/table.urdf: x 0.14..0.76 m, y -0.42..0.42 m), with
+# 2 cm of slack: a capsule centre beyond it, or more than 1 cm below the table top, has left the
+# workspace (failure mode 3 of appendix 7.1.5).
+TABLE_X = (0.12, 0.78)
+TABLE_Y = (-0.44, 0.44)
+
+
+@dataclass
+class Health:
+    """Worst values seen (m, N) and how many physics states were checked."""
+
+    max_joint_gap: float = 0.0
+    max_penetration: float = 0.0
+    max_cage_offset: float = 0.0
+    max_grasp_force: float = 0.0
+    samples: int = 0
+    grasps_missed: int = 0
+    grasps_made: int = 0
+
+
+class HealthMonitor:
+    """Samples a world's checks; reset on every scenario load."""
+
+    def __init__(self, every: int = 10) -> None:
+        if every < 1:
+            raise ValueError(f"sample every >= 1 step, got {every}")
+        self.every = every
+        self.health = Health()
+        self._since = 0
+
+    def reset(self) -> None:
+        self.health = Health()
+        self._since = 0
+
+    def stepped(self, world, steps: int) -> None:
+        """Call after ``steps`` physics steps; samples once ``every`` steps have gone by."""
+        self._since += steps
+        if self._since >= self.every:
+            self._since = 0
+            self.sample(world)
+
+    def sample(self, world) -> None:
+        h = self.health
+        c = world.checks()
+        h.max_joint_gap = max(h.max_joint_gap, c.max_joint_gap)
+        h.max_penetration = max(h.max_penetration, c.max_penetration)
+        h.max_cage_offset = max(h.max_cage_offset, cage_offset(world))
+        h.max_grasp_force = max(h.max_grasp_force, grasp_force(world))
+        h.samples += 1
+
+
+def cage_offset(world) -> float:
+    """Largest distance (m) from a cage's centre to the nearest capsule axis of its cable."""
+    p = world.p
+    worst = 0.0
+    for g in world.grasps.values():
+        if g.kind != grasps.CAGE or g.cage_body is None:
+            continue
+        centre = np.array(p.getBasePositionAndOrientation(g.cage_body, **world._pc)[0])
+        cable = world.cables[g.cable]
+        pos, quat = cable.poses(world.client)
+        axes = cable.axes(quat)
+        half = cable.params.segment_length / 2
+        d = centre - pos
+        t = np.clip(np.einsum("ij,ij->i", d, axes), -half, half)
+        worst = max(worst, float(np.linalg.norm(d - t[:, None] * axes, axis=1).min()))
+    return worst
+
+
+def grasp_force(world) -> float:
+    """Largest force (N) a grasp constraint applied in the last step."""
+    p = world.p
+    worst = 0.0
+    for g in world.grasps.values():
+        forces = p.getConstraintState(g.constraint, **world._pc)
+        worst = max(worst, float(np.linalg.norm(np.asarray(forces[:3]))))
+    return worst
+
+
+def placement(world) -> tuple[bool, bool]:
+    """(some cable has left the workspace or the table, some cable touches the robot) now."""
+    p = world.p
+    off = False
+    for cable in world.cables:
+        c = cable.centres(world.client)
+        if (
+            np.any(c[:, 2] < -0.01)
+            or np.any((c[:, 0] < TABLE_X[0]) | (c[:, 0] > TABLE_X[1]))
+            or np.any((c[:, 1] < TABLE_Y[0]) | (c[:, 1] > TABLE_Y[1]))
+        ):
+            off = True
+    on_robot = False
+    if world.robot is not None:
+        bodies = {b for cable in world.cables for b in cable.bodies}
+        for cp in p.getContactPoints(bodyA=world.robot.body, **world._pc):
+            if cp[2] in bodies:
+                on_robot = True
+                break
+    return off, on_robot
