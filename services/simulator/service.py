@@ -92,7 +92,7 @@ def camera_to_proto(cam: CameraModel) -> camera_pb2.CameraModel:
     )
 
 
-def health_to_proto(h: Health, off_table: bool, on_robot: bool) -> sim_pb2.SceneHealth:
+def health_to_proto(h: Health, off_table: bool, on_robot: bool, releases: int = 0) -> sim_pb2.SceneHealth:
     return sim_pb2.SceneHealth(
         max_joint_gap=h.max_joint_gap,
         max_penetration=h.max_penetration,
@@ -103,6 +103,7 @@ def health_to_proto(h: Health, off_table: bool, on_robot: bool) -> sim_pb2.Scene
         max_grasp_force=h.max_grasp_force,
         grasps_missed=h.grasps_missed,
         grasps_made=h.grasps_made,
+        tension_releases=releases,
     )
 
 
@@ -341,7 +342,8 @@ class Simulator(Service):
             truth = self.world.ground_truth()
             msg = truth_to_proto(truth, self._header())
             self.health.sample(self.world)
-            msg.health.CopyFrom(health_to_proto(self.health.health, *placement(self.world)))
+            off, on_robot = placement(self.world)
+            msg.health.CopyFrom(health_to_proto(self.health.health, off, on_robot, self.world.slips))
             return sim_pb2.GroundTruthReply(truth=msg)
 
     def on_step(self, req: sim_pb2.StepRequest) -> sim_pb2.StepReply:

@@ -55,6 +55,14 @@ class PhysicsParams:
     settle_min: float = 0.8  # s of settling at least
     settle_speed: float = 0.01  # m/s: settled when every capsule is slower
     max_attempts: int = 100
+    # Tension limit of every grasp. The capsule chain shows tension as stretch (about 0.3 N/mm;
+    # measured here: a pull on a tightening overhand knot opened a joint 5 mm at 4 N at the pinch,
+    # 9 mm at 6 N, and tore it, 90+ mm, below 10 N), so stretch is the simulator's tension gauge: once
+    # a joint of a held cable opens past ``stretch_limit`` m, every grasp on that cable lets go, as a
+    # real robot stops a pull on rising force. Checked every ``stretch_check_every`` steps; 0 or
+    # less turns the limit off.
+    stretch_limit: float = 0.008
+    stretch_check_every: int = 5
 
 
 @dataclass
@@ -105,6 +113,7 @@ class World:
         self.virtual: dict[str, grasps.VirtualGripper] = {}
         self._tcp_prev: dict[str, np.ndarray] = {}
         self._last_render: Render | None = None
+        self.slips = 0  # grasps let go at the tension (stretch) limit since the scenario was loaded
         self._reset_world()
 
     # --- lifecycle ------------------------------------------------------------------------------
@@ -149,6 +158,7 @@ class World:
         self._tcp_prev = {}
         self._last_render = None
         self.steps = 0
+        self.slips = 0
 
     # --- scenarios ------------------------------------------------------------------------------
     def load(self, name: str, seed: int) -> SceneInfo:
@@ -228,10 +238,23 @@ class World:
                 cable.apply_bending(self.client)
             p.stepSimulation(**self._pc)
             self.steps += 1
+            every = self.physics.stretch_check_every
+            if self.grasps and self.physics.stretch_limit > 0 and every > 0 and self.steps % every == 0:
+                self._limit_tension()
             if self.robot is not None:
                 for arm in ARMS:
                     if arm in self.grasps:
                         self._tcp_prev[arm] = self.robot.tcp_pose(arm)[0]
+
+    def _limit_tension(self) -> None:
+        """Let go of every grasp on a held cable stretched past the limit (see PhysicsParams)."""
+        for ci in sorted({g.cable for g in self.grasps.values()}):
+            a, b = self.cables[ci].joint_points(self.client)
+            if len(a) and float(np.linalg.norm(a - b, axis=1).max()) > self.physics.stretch_limit:
+                holders = [name for name, g in self.grasps.items() if g.cable == ci]
+                for name in holders:
+                    self.release(name)
+                self.slips += 1
 
     # --- robot ----------------------------------------------------------------------------------
     def _need_robot(self) -> Robot:
