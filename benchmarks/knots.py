@@ -614,7 +614,26 @@ def run(
         "max_ms": max(verdict_ms) if verdict_ms else 0.0,
     }
     out["verdict_bench"] = _verdict_bench(_bench_invariants.run(verdict_count, 0))
+    out["close_above_ms"] = _close_above_ms()
     return out
+
+
+def _close_above_ms(points: int = 2000, repeats: int = 3) -> float:
+    """Best of ``repeats`` timings of ``close_above`` (closing the cable above everything and
+    finding its crossings) on a ``points``-point random walk: the diagram step's speed target
+    (well under 50 ms), kept here and not in a unit test, whose verdict must not depend on how
+    busy the machine is."""
+    from ltodo.topology.curves import random_walk
+    from ltodo.topology.diagram import close_above
+
+    walk = random_walk(np.random.default_rng(3), 800, n=points)
+    close_above(walk)  # warm up
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        close_above(walk)
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
 
 
 def _verdict_bench(samples) -> dict:
@@ -755,6 +774,11 @@ def report(r: dict) -> str:
             f"| {v['checked']} | {v['wrong']} |"
         )
     lines.append(f"\nWorst verdict up to 30 crossings after simplification: {vb['worst_upto30_ms']:.1f} ms.")
+    if "close_above_ms" in r:
+        lines.append(
+            f"\nClosing a 2000-point cable above everything and finding its crossings (`close_above`, "
+            f"best of 3): {r['close_above_ms']:.1f} ms (target: well under 50 ms)."
+        )
     return "\n".join(lines)
 
 

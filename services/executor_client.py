@@ -51,6 +51,8 @@ class ExecutorClient:
     def _on_setpoint(self, msg: motion_pb2.JointSetpoint, _key: str) -> None:
         with self._lock:
             self._setpoints.setdefault(msg.command_id, []).append(msg)
+            if msg.last:
+                self._lock.notify_all()  # run() may be waiting for it after the result
 
     def _on_result(self, msg: motion_pb2.MotionResult, _key: str) -> None:
         with self._lock:
@@ -84,21 +86,25 @@ class ExecutorClient:
     def run(self, command: motion_pb2.MotionCommand, timeout: float = 30.0) -> Motion:
         """Submit and, when accepted, wait for the result and every setpoint.
 
-        Setpoints may trail the result by a few milliseconds on a real bus; the wait continues until
-        the ``last`` setpoint is in (or ``timeout``)."""
+        Setpoints may trail the result on a real bus (by milliseconds on an idle machine, longer on a
+        busy one); the wait continues until the ``last`` setpoint is in, or ``timeout`` seconds
+        from the start have passed."""
+        deadline = time.monotonic() + timeout
         ack = self.submit(command)
         if not ack.accepted:
             with self._lock:
                 setpoints = self._setpoints.pop(ack.command_id, [])
             return Motion(ack=ack, setpoints=setpoints)
-        motion = self.wait(ack.command_id, timeout)
+        motion = self.wait(ack.command_id, deadline - time.monotonic())
         if motion is None:
             raise BusError(f"no result for command {ack.command_id} within {timeout} s")
         motion.ack = ack
-        deadline = time.monotonic() + 1.0
-        while not (motion.setpoints and motion.setpoints[-1].last) and time.monotonic() < deadline:
-            time.sleep(0.005)
-            with self._lock:
-                motion.setpoints.extend(self._setpoints.pop(ack.command_id, []))
+        with self._lock:
+            have_last = any(s.last for s in motion.setpoints)
+            while not have_last and (left := deadline - time.monotonic()) > 0:
+                self._lock.wait(left)
+                more = self._setpoints.pop(ack.command_id, [])
+                motion.setpoints.extend(more)
+                have_last = any(s.last for s in more)
         motion.setpoints.sort(key=lambda s: s.index)
         return motion

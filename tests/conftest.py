@@ -36,7 +36,7 @@ def log_of(proc: subprocess.Popen, tail: int = 2000) -> str:
     return f.read().decode(errors="replace")[-tail:]
 
 
-def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
+def wait_port(port: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while not launcher.port_open(port):
         if proc.poll() is not None:
@@ -46,7 +46,7 @@ def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
         time.sleep(0.05)
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+def stop_process(proc: subprocess.Popen, timeout: float = 60.0) -> int:
     """SIGTERM, wait, and SIGKILL if it hangs; returns the exit code (negative if killed)."""
     if proc.poll() is None:
         proc.terminate()
@@ -133,7 +133,7 @@ def executor(router: str, executor_bin: Path) -> Iterator[subprocess.Popen]:
     )
     bus = ZenohBus.open("client", [router], [])
     try:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 120  # bounds a hang: a busy machine starts it late
         while True:
             if proc.poll() is not None:
                 raise RuntimeError(f"executor exited: {log_of(proc)}")

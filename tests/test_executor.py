@@ -97,7 +97,7 @@ def test_bad_command_gets_a_clear_error_and_no_setpoint(bus, case):
 
 def test_undecodable_payload_is_rejected_as_malformed(bus):
     client = ExecutorClient(bus)  # listens for stray setpoints
-    replies = list(bus.session.get("ltodo/executor/command", payload=b"\x0a\xff\xff\xff", timeout=5))
+    replies = list(bus.session.get("ltodo/executor/command", payload=b"\x0a\xff\xff\xff", timeout=60))
     assert len(replies) == 1
     ok = replies[0].ok
     if ok is not None:

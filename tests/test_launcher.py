@@ -12,7 +12,11 @@ from services import launcher
 from tests.conftest import REPO
 
 
-def _ltodo(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+HANG = 600.0  # seconds: bounds a hang only (a stack of eight processes starts slowly on a busy machine)
+READY = ("--timeout", "300")  # the stack's own readiness bound, raised from its 60 s default for the same reason
+
+
+def _ltodo(*args: str, timeout: float = HANG) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "services.cli", *args],
         cwd=REPO,
@@ -23,7 +27,7 @@ def _ltodo(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 def _assert_all_gone(pids: list[int]) -> None:
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 60
     while any(launcher.pid_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert [p for p in pids if launcher.pid_alive(p)] == []
@@ -32,7 +36,7 @@ def _assert_all_gone(pids: list[int]) -> None:
 def test_up_detach_then_down_leaves_no_process(tmp_path, executor_bin):
     port = launcher.free_port()
     run_dir = tmp_path / "run"
-    up = _ltodo("up", "--detach", "--port", str(port), "--run-dir", str(run_dir), "--scale", "perception=2")
+    up = _ltodo("up", "--detach", "--port", str(port), "--run-dir", str(run_dir), "--scale", "perception=2", *READY)
     assert up.returncode == 0, up.stderr + up.stdout
     state = json.loads((run_dir / "stack.json").read_text())
     names = {p["name"] for p in state["processes"]}
@@ -51,7 +55,7 @@ def test_up_detach_then_down_leaves_no_process(tmp_path, executor_bin):
     pids = [p["pid"] for p in state["processes"]] + [state["supervisor_pid"]]
     assert all(launcher.pid_alive(p) for p in pids)
 
-    status = _ltodo("status", "--port", str(port))
+    status = _ltodo("status", "--port", str(port), "--timeout", "30")
     assert status.returncode == 0 and "executor-1" in status.stdout
 
     down = _ltodo("down", "--run-dir", str(run_dir))
@@ -67,14 +71,14 @@ def test_foreground_up_stops_everything_on_ctrl_c(tmp_path, executor_bin):
     port = launcher.free_port()
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "up", "--port", str(port), "--run-dir", str(run_dir)],
+        [sys.executable, "-m", "services.cli", "up", "--port", str(port), "--run-dir", str(run_dir), *READY],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + HANG
         state = None
         while time.monotonic() < deadline:
             state = launcher.read_state(run_dir)
@@ -85,7 +89,7 @@ def test_foreground_up_stops_everything_on_ctrl_c(tmp_path, executor_bin):
         assert state and state["ready"]
         pids = [p["pid"] for p in state["processes"]]
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=HANG)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -101,7 +105,7 @@ def test_down_without_a_stack_says_so(tmp_path):
 
 def test_episode_main_job_runs_on_a_fresh_stack(tmp_path, executor_bin):
     port = launcher.free_port()
-    out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--moves", "2")
+    out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--moves", "2", *READY)
     assert out.returncode == 0, out.stderr + out.stdout
     assert "outcome: SUCCEEDED after 4 actions" in out.stdout
     assert not launcher.port_open(port)

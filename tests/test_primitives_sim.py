@@ -128,7 +128,7 @@ def _record(bus, cmd: motion_pb2.MotionCommand) -> list[motion_pb2.JointSetpoint
     motion = ExecutorClient(bus).run(cmd, timeout=90.0)
     assert motion.ack.accepted, motion.ack.error.message
     assert motion.result.status == motion_pb2.MOTION_STATUS_SUCCEEDED, motion.result.error.message
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 120  # bounds a hang: the setpoints trail the result on a busy bus
     mine = lambda: [m for m in got if m.command_id == motion.ack.command_id]  # noqa: E731
     while len(mine()) < motion.result.setpoints_sent and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -182,8 +182,8 @@ def test_step_after_a_motion_waits_for_its_last_setpoint(sim):
             pub.put(sp)
 
     t = threading.Thread(target=late)
+    t0 = time.monotonic()  # before the thread starts, so its 0.3 s sleep is inside what is measured
     t.start()
-    t0 = time.monotonic()
     req = sim_pb2.StepRequest(steps=5, after_command_id=21, after_setpoints=12, wait_timeout=30)
     reply = q(bus, "ltodo/sim/step", req, sim_pb2.StepReply)
     waited = time.monotonic() - t0

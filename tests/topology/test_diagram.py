@@ -4,7 +4,6 @@ closing above, several cables, crossing sequences and input validation."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -164,19 +163,10 @@ def test_open_diagram_has_no_gauss_code():
         crossings_from_polyline(coil()).gauss_code()
 
 
-def test_two_thousand_points_well_under_50_ms():
-    rng = np.random.default_rng(3)
-    walk = random_walk(rng, 800, n=2000)
-    close_above(walk)  # warm up
-    best = min(_timed(lambda: close_above(walk)) for _ in range(3))
-    assert best < 0.05, best
+def test_two_thousand_points_close_with_many_crossings():
+    """The 2000-point walk whose time ``ltodo bench knots`` reports (the speed target lives there)."""
+    walk = random_walk(np.random.default_rng(3), 800, n=2000)
     assert close_above(walk).n_crossings > 20
-
-
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 def test_several_cables():
