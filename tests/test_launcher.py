@@ -11,9 +11,10 @@ import time
 from services import launcher
 from tests.conftest import REPO
 
-
-HANG = 600.0  # seconds: bounds a hang only (a stack of eight processes starts slowly on a busy machine)
-READY = ("--timeout", "300")  # the stack's own readiness bound, raised from its 60 s default for the same reason
+# Seconds that bound a hang only: a stack of eight processes starts slowly on a busy machine, so the
+# stack's own readiness bound is raised from its 60 s default too.
+HANG = 600.0
+READY = ("--timeout", "300")
 
 
 def _ltodo(*args: str, timeout: float = HANG) -> subprocess.CompletedProcess:
@@ -36,7 +37,9 @@ def _assert_all_gone(pids: list[int]) -> None:
 def test_up_detach_then_down_leaves_no_process(tmp_path, executor_bin):
     port = launcher.free_port()
     run_dir = tmp_path / "run"
-    up = _ltodo("up", "--detach", "--port", str(port), "--run-dir", str(run_dir), "--scale", "perception=2", *READY)
+    up = _ltodo(
+        "up", "--detach", "--port", str(port), "--run-dir", str(run_dir), "--scale", "perception=2", *READY
+    )
     assert up.returncode == 0, up.stderr + up.stdout
     state = json.loads((run_dir / "stack.json").read_text())
     names = {p["name"] for p in state["processes"]}

@@ -19,7 +19,6 @@ from services.runtime.registry import DEFAULT_REGISTRY
 from services.simulator.world.robot import HOME
 from tests.conftest import REPO, log_of, start_simulator, stop_process, wait_ready
 
-
 HANG = 120.0  # seconds: bounds a hang only; nothing here should take more than a few on any machine
 
 
