@@ -7,7 +7,7 @@ ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
 ltodo bench NAME         benchmark roundtrip|sim|tracing|crossings|endpoints|executor|knots -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
-ltodo topology --input FILE.json [--json]   crossings, cancellation, knots, exact knot type
+ltodo topology FILE.json|- [--json]   crossings, cancellation, knots, exact knot type (- reads stdin)
 ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
 ltodo data make --kind synth|sim ...   training data;  ltodo train tracer ...   train the tracer
 """
@@ -204,17 +204,37 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return importlib.import_module(BENCHMARKS[args.name]).main(args.rest)
 
 
-def cmd_sim(args: argparse.Namespace) -> int:
-    from services.simulator.cli import main as sim_main
+# Commands with parsers (and -h) of their own: `ltodo --help` lists them with the others, and
+# main() hands them their arguments before this parser sees any. name: (help, module, function).
+DELEGATED = {
+    "sim": ("simulator datasets and pictures: dataset | view | tiers", "services.simulator.cli", "main"),
+    "trace": (
+        "trace cables in an RGB PNG (--json output pipes to topology -)",
+        "services.perception.cli",
+        "main",
+    ),
+    "topology": (
+        "knots in traces, crossings or a polyline (FILE or - for stdin)",
+        "services.topology.cli",
+        "main",
+    ),
+    "data": ("make training data: data make --kind synth|sim", "services.perception.cli", "data_main"),
+    "train": ("train the tracer or the endpoint detector", "services.perception.cli", "train_main"),
+}
 
-    return sim_main(args.rest)
+
+def run_delegated(name: str, argv: list[str]) -> int:
+    import importlib
+
+    _help, module, function = DELEGATED[name]
+    return getattr(importlib.import_module(module), function)(argv)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ltodo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, title="commands", metavar="COMMAND")
     port = int(os.environ.get("LTODO_PORT", launcher.DEFAULT_PORT))
 
     def stack_args(p: argparse.ArgumentParser) -> None:
@@ -267,31 +287,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("sim", help="simulator datasets and pictures", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER, help="dataset | view | tiers, then their options")
-    p.set_defaults(func=cmd_sim)
+    for name, (text, _module, _function) in DELEGATED.items():
+        sub.add_parser(name, help=text, add_help=False)  # never parsed here: see main()
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["sim"]:  # own parsers, including their -h
-        from services.simulator.cli import main as sim_main
-
-        return sim_main(argv[1:])
-    if argv[:1] == ["topology"]:
-        from services.topology.cli import main as topology_main
-
-        return topology_main(argv[1:])
-    if argv[:1] in (["trace"], ["data"], ["train"]):
-        from services.perception import cli as perception_cli
-
-        entry = {
-            "trace": perception_cli.main,
-            "data": perception_cli.data_main,
-            "train": perception_cli.train_main,
-        }
-        return entry[argv[0]](argv[1:])
+    if argv[:1] and argv[0] in DELEGATED:  # own parsers, including their -h
+        return run_delegated(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     if getattr(args, "listen", "unset") is None:
         args.listen = [f"tcp/127.0.0.1:{port_default()}"]

@@ -1,6 +1,13 @@
-"""``ltodo topology --input FILE.json [--json]``: knot analysis of a crossing sequence or a 3-D polyline.
+"""``ltodo topology FILE.json|- [--json]``: knot analysis of traces, a crossing sequence or a 3-D polyline.
 
-FILE holds one of
+FILE (or ``--input FILE``; ``-``: standard input, so ``ltodo trace IMG --json | ltodo topology -``
+works) holds one of
+
+* what ``ltodo trace IMAGE --json`` prints: ``{"image": "IMAGE.png", "traces": [{"points": [[x, y],
+  ...]}, ...]}`` - traced cables in pixels; crossings are found between the traces, and the
+  self-crossings of the cable of interest (``--cable``, default the first trace) are classified
+  over/under by the classifier (``--classifier``, default the shipped weights) on crops of the
+  image (``--image`` overrides the path the JSON names);
 
 * ``{"crossings": [{"id": int, "over": bool, "confidence": float, "xy": [x, y], "heading": [dx, dy]},
   ...]}`` - one cable's crossing visits in trace order, each id exactly twice (``confidence``
@@ -27,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ltodo.topology.cable_state import analyze_crossings
+from ltodo.topology.cable_state import CableState, analyze_crossings, analyze_traces
 from ltodo.topology.crossing import Crossing
 from ltodo.topology.diagram import crossings_from_polyline
 from ltodo.topology.knots import PotentialKnot
@@ -108,27 +115,76 @@ def parse_polyline(items: object) -> list[Crossing]:
     return [Crossing(v.crossing, v.over, 1.0, v.xy, v.heading, float(v.segment)) for v in d.visits]
 
 
-def load_input(path: Path) -> list[Crossing]:
-    """Read and validate FILE; raises :class:`InputError` naming what is wrong."""
+INPUT_KEYS = ("traces", "crossings", "polyline")
+
+
+def read_input(path: Path | str) -> tuple[str, dict]:
+    """FILE's JSON object and the one input key it holds; ``-`` reads standard input. Raises
+    :class:`InputError` naming what is wrong."""
+    name = "standard input" if str(path) == "-" else str(path)
     try:
-        text = path.read_text()
+        text = sys.stdin.read() if str(path) == "-" else Path(path).read_text()
     except OSError as exc:
-        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+        raise InputError(f"cannot read {name}: {exc.strerror or exc}") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(
-            f"{path} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+            f"{name} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
         ) from None
     if not isinstance(data, dict):
         raise InputError(
-            f'{path}: expected an object with "crossings" or "polyline", got {type(data).__name__}'
+            f'{name}: expected an object with "traces", "crossings" or "polyline", got {type(data).__name__}'
         )
-    keys = [k for k in ("crossings", "polyline") if k in data]
+    keys = [k for k in INPUT_KEYS if k in data]
     if len(keys) != 1:
         found = ", ".join(sorted(data)) or "nothing"
-        raise InputError(f'{path}: expected exactly one of "crossings" or "polyline", found {found}')
-    return parse_crossings(data["crossings"]) if keys[0] == "crossings" else parse_polyline(data["polyline"])
+        raise InputError(
+            f'{name}: expected exactly one of "traces", "crossings" or "polyline", found {found}'
+        )
+    return keys[0], data
+
+
+def parse_traces(items: object) -> list[np.ndarray]:
+    """The ``"traces"`` list of ``ltodo trace --json`` as ``(N, 2)`` pixel polylines."""
+    if not isinstance(items, list) or not items:
+        raise InputError('"traces" must be a non-empty list of {"points": [[x, y], ...]}')
+    out = []
+    for k, t in enumerate(items):
+        pts = t.get("points") if isinstance(t, dict) else None
+        try:
+            arr = np.array(pts, dtype=float)
+        except (TypeError, ValueError):
+            arr = np.zeros((0,))
+        if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 2 or not np.isfinite(arr).all():
+            raise InputError(
+                f"traces[{k}].points must be at least 2 finite [x, y] pixels, got {json.dumps(pts)[:80]}"
+            )
+        out.append(arr)
+    return out
+
+
+def state_from_traces(
+    data: dict, image: str | None = None, classifier: str | None = None, cable: int = 0
+) -> CableState:
+    """The cable state of trace ``cable`` in ``ltodo trace --json`` output: crossings between the
+    traces, self-crossings classified over/under on the image (``image``, else the path the
+    output names) by the classifier saved at ``classifier`` (default: the shipped weights)."""
+    from services.simulator import png
+    from services.topology.service import DEFAULT_CLASSIFIER, load_classifier
+
+    traces = parse_traces(data["traces"])
+    if not 0 <= cable < len(traces):
+        raise InputError(f"--cable {cable}: the input has {len(traces)} trace(s)")
+    path = image or data.get("image")
+    if not isinstance(path, str) or not path:
+        raise InputError('traces without an image: give --image (ltodo trace --json names it as "image")')
+    try:
+        rgb = png.read(path)
+        p_over = load_classifier(classifier or DEFAULT_CLASSIFIER)
+    except OSError as exc:
+        raise InputError(str(exc)) from None
+    return analyze_traces(traces, p_over, cable=cable, image=rgb)
 
 
 def _knot(k: PotentialKnot) -> dict[str, object]:
@@ -146,7 +202,11 @@ def _knot(k: PotentialKnot) -> dict[str, object]:
 
 def report(crossings: Sequence[Crossing]) -> dict[str, object]:
     """The JSON report for a crossing sequence."""
-    state = analyze_crossings(crossings)
+    return report_state(analyze_crossings(crossings))
+
+
+def report_state(state: CableState) -> dict[str, object]:
+    """The JSON report for an analysed cable state."""
     a = state.analysis
     if a.verdict.knotted is None:
         raise InputError(f"the crossing sequence has no knot diagram: {a.verdict.reason}")
@@ -182,13 +242,33 @@ def _text(out: dict[str, object]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``ltodo topology``: returns the exit status (2 on a malformed input file)."""
-    parser = argparse.ArgumentParser(prog="ltodo topology", description=__doc__.split("\n")[0])
-    parser.add_argument("--input", required=True, type=Path, help="crossings or polyline JSON file")
+    parser = argparse.ArgumentParser(
+        prog="ltodo topology", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "file", nargs="?", default=None, help="traces, crossings or polyline JSON; - for stdin"
+    )
+    parser.add_argument("--input", default=None, help="the same as FILE")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--cable", type=int, default=0, help="traces only: the trace to analyse")
+    parser.add_argument(
+        "--image", default=None, help="traces only: the image (default: the one the JSON names)"
+    )
+    parser.add_argument(
+        "--classifier", default=None, help="traces only: over/under weights (default: shipped)"
+    )
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.file is not None and args.input is not None:
+        parser.error("give FILE or --input, not both")
+    args.input = args.input or args.file
+    if args.input is None:
+        parser.error("give FILE (- for standard input)")
     try:
-        crossings = load_input(args.input)
-        out = report(crossings)
+        key, data = read_input(args.input)
+        if key == "traces":
+            out = report_state(state_from_traces(data, args.image, args.classifier, args.cable))
+        else:
+            out = report(parse_crossings(data[key]) if key == "crossings" else parse_polyline(data[key]))
     except InputError as exc:
         print(f"ltodo topology: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

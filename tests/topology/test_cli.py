@@ -76,7 +76,7 @@ def _visit(**over):
     [
         ("{not json", "not valid JSON"),
         ("[1, 2]", "expected an object"),
-        ({"foo": 1}, 'exactly one of "crossings" or "polyline", found foo'),
+        ({"foo": 1}, 'exactly one of "traces", "crossings" or "polyline", found foo'),
         ({"crossings": [], "polyline": []}, "exactly one of"),
         ({"crossings": {}}, '"crossings" must be a list'),
         ({"crossings": [5]}, r"crossings\[0\] must be an object"),

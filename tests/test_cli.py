@@ -1,0 +1,124 @@
+"""The ``ltodo`` command as a newcomer meets it: ``--help`` names every command, and commands
+compose through pipes (``ltodo trace IMG --json | ltodo topology -``)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+import pytest
+
+from ltodo.perception.synth import SynthParams, render
+from services import cli
+from services.simulator import png
+from services.topology.cli import report_state, state_from_traces
+from tests.conftest import REPO
+
+HANG = 600.0  # seconds: bounds a hang only
+
+
+def _commands(parser) -> dict[str, str]:
+    """Every subcommand the parser dispatches, with its help line."""
+    (sub,) = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
+    return {a.dest: a.help for a in sub._choices_actions}
+
+
+def test_help_lists_every_command_on_one_line_each():
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "--help"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=HANG,
+    )
+    assert out.returncode == 0, out.stderr
+    listing = out.stdout.split("commands:", 1)[1]
+    lines = {m.group(1): m.group(2) for m in re.finditer(r"^    (\S+)\s+(\S.*)$", listing, re.M)}
+    commands = _commands(cli.build_parser())
+    assert {"trace", "topology", "data", "train", "sim", "episode", "bench"} <= set(commands)
+    assert set(lines) == set(commands)  # every command listed, each on its own line with its help
+    for name, text in commands.items():
+        assert text and lines[name] == text, name  # a help line, not wrapped onto a second line
+
+
+@pytest.mark.parametrize("name", sorted(cli.DELEGATED))
+def test_every_delegated_command_answers_help(name, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main([name, "--help"])
+    assert exc.value.code == 0
+    assert "usage: ltodo" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def looped_image(tmp_path_factory):
+    """A procedural one-cable image with a loop (the cable crosses itself), and its first pixel."""
+    params = SynthParams(
+        width=516,
+        height=386,
+        cables=(1, 1),
+        loops=(1, 1),
+        distractors=(0, 0),
+        p_plug=0.0,
+        p_tangle=0.0,
+        length=(1000.0, 1200.0),
+        cable_width=(14.0, 18.0),
+    )
+    scene = render(3, params)
+    path = tmp_path_factory.mktemp("pipe") / "scene.png"
+    png.write(path, scene.rgb)
+    return path, scene.cables[0].pixels[0]
+
+
+def test_trace_json_pipes_into_topology(looped_image):
+    image, (x, y) = looped_image
+    ltodo = [sys.executable, "-m", "services.cli"]
+    trace = subprocess.run(
+        [
+            *ltodo,
+            "trace",
+            str(image),
+            "--start",
+            f"{x},{y}",
+            "--json",
+        ],  # the learned tracer: it passes crossings
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=HANG,
+    )
+    assert trace.returncode == 0, trace.stderr
+    topo = subprocess.run(
+        [*ltodo, "topology", "-", "--json"],
+        input=trace.stdout,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=HANG,
+    )
+    assert topo.returncode == 0, topo.stderr
+    piped = json.loads(topo.stdout)
+    # the same analysis as in-process on the same traces: the pipe loses nothing on the way
+    assert piped == json.loads(json.dumps(report_state(state_from_traces(json.loads(trace.stdout)))))
+    assert piped["crossings"], "the looped cable crosses itself"
+    assert piped["knotted"] in (True, False)
+
+
+def test_topology_reads_a_crossing_file_from_stdin(monkeypatch, capsys):
+    import io
+
+    from tests.topology.state_cases import trefoil
+
+    monkeypatch.setattr(sys, "stdin", io.StringIO(json.dumps({"polyline": trefoil(150).tolist()})))
+    assert cli.main(["topology", "-", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["knot_type"] == "3_1"
+
+
+def test_topology_traces_without_an_image_fail_clearly(monkeypatch, capsys):
+    import io
+
+    doc = {"traces": [{"points": [[0, 0], [10, 0], [10, 10]]}]}
+    monkeypatch.setattr(sys, "stdin", io.StringIO(json.dumps(doc)))
+    assert cli.main(["topology", "-"]) == 2
+    assert "without an image" in capsys.readouterr().err
