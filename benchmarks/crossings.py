@@ -176,7 +176,7 @@ def run(
     from ltodo.topology.classifier import DEFAULT_WEIGHTS, CnnClassifier
     from ltodo.topology.train_classifier import JitterParameters, jitter_path, scene_from_truth
     from services.perception.cli import read_dataset
-    from services.simulator.cli import dataset
+    from services.simulator.frame_cache import cached_frames
 
     torch.set_num_threads(1)
     clf = CnnClassifier.load(weights or DEFAULT_WEIGHTS)
@@ -189,10 +189,10 @@ def run(
     cache = Path(cache)
     out: dict = {"n": n, "seed": seed, "temperature": clf.temperature, "tiers": {}, "all": {}}
     every: dict = {p: ([], 0, 0, 0.0) for p in paths}
-    for tier in tiers:
-        d = cache / f"{tier}-s{seed}-n{n}"
-        if not (d / "index.json").exists():
-            dataset(tier, n, seed, d)
+    from ltodo.progress import progress
+
+    for tier in progress(tiers, "crossings: tiers"):
+        d = cached_frames(cache, tier, seed, n)
         acc: dict = {p: ([], 0, 0, 0.0) for p in paths}
         for fi, (rgb, truth) in enumerate(read_dataset(d)):
             scene = scene_from_truth(rgb, truth, tier)

@@ -54,7 +54,7 @@ def run(
     from ltodo.perception.mask import cable_mask
     from ltodo.perception.pipeline import DEFAULT_ENDPOINT_WEIGHTS
     from services.perception.cli import read_dataset
-    from services.simulator.cli import dataset
+    from services.simulator.frame_cache import cached_frames
 
     torch.set_num_threads(1)
     learned = EndpointDetector.load(weights or DEFAULT_ENDPOINT_WEIGHTS)
@@ -64,10 +64,10 @@ def run(
     }
     cache = Path(cache)
     out: dict = {"tiers": {}, "n": n, "seed": seed, "tol_px": TOL}
-    for tier in tiers:
-        d = cache / f"{tier}-s{seed}-n{n}"
-        if not (d / "index.json").exists():
-            dataset(tier, n, seed, d)
+    from ltodo.progress import progress
+
+    for tier in progress(tiers, "endpoints: tiers"):
+        d = cached_frames(cache, tier, seed, n)
         data = read_dataset(d)
         learned.detect(data[0][0])  # warm-up: first torch call allocates
         row: dict = {name: {"hits": 0, "false": 0, "seconds": []} for name in detectors}

@@ -3,7 +3,7 @@
 ``ltodo bench tracing``, ``endpoints`` and ``crossings`` all read ``n`` scenes per tier from seed
 1000 on (training used seeds below 1000, and never the ``unseen`` tier), cache the rendered frames
 in one directory so the three reuse each other's, print a markdown section and the raw figures as
-JSON, and write the section into BENCHMARKS.md (and the README, where it mirrors it).
+JSON, and write the section into BENCHMARKS.md (and the README, where it mirrors it, with `--readme`).
 """
 
 from __future__ import annotations

@@ -4,13 +4,13 @@
 [--verdict-count 60] [--no-write]``.
 
 **Scenes.** Scenario seeds ``seed .. seed + n - 1`` of each tier (training used seeds below 1000).
-Frames are read from the tracing benchmark's cache (``/tmp/ltodo-bench-tracing/{tier}-s1000-n20``)
-where it exists and the rest are rendered once into ``/tmp/ltodo-bench-knots``. The paper's tiers C1-C3
-are matched by ``loops`` (trivial loops only, some with a "fake knot": an unknot that looks knotted),
-``overhand`` (one knot; ``figure8`` is a second one-knot tier the paper has no number for) and
-``knot_distractors`` (a knot with trivial loops on its tails, plus unknotted distractor cables). The
-cable of interest is cable 0 of the scene, the one whose knot the scenario builds. Truth is its
-``knot_type`` in truth.json, which the simulator verified on the settled cable.
+Frames are read from the tracing benchmark's cache (``/tmp/ltodo-bench-tracing/{tier}-s1000-n20-*``,
+rendered by this code) where it exists and the rest are rendered once into ``/tmp/ltodo-bench-knots``.
+The paper's tiers C1-C3 are matched by ``loops`` (trivial loops only, some with a "fake knot": an
+unknot that looks knotted), ``overhand`` (one knot; ``figure8`` is a second one-knot tier the paper
+has no number for) and ``knot_distractors`` (a knot with trivial loops on its tails, plus unknotted
+distractor cables). The cable of interest is cable 0 of the scene, the one whose knot the scenario
+builds. Truth is its ``knot_type`` in truth.json, which the simulator verified on the settled cable.
 
 **Systems** (each traces the cable of interest from its free end ``endpoint_b``, with every true end
 of the image given to the tracer as a place to stop, as the tracing benchmark does):
@@ -323,18 +323,18 @@ def no_cancellation() -> Iterator[None]:
 def _frames(tier: str, n: int, seed: int, shared: Path, own: Path) -> list[tuple[np.ndarray, dict]]:
     """``n`` frames of ``tier`` from seed ``seed``: the shared cache first, the rest rendered once."""
     from services.perception.cli import read_dataset
-    from services.simulator.cli import dataset
+    from services.simulator.frame_cache import cached_frames, code_digest
 
     frames: list[tuple[np.ndarray, dict]] = []
-    have = sorted(shared.glob(f"{tier}-s{seed}-n*"), key=lambda p: -int(p.name.rsplit("-n", 1)[1]))
-    if have and (have[0] / "index.json").exists():
+    # the tracing benchmark's frames of this code, the most numerous first
+    pattern = f"{tier}-s{seed}-n*-1032x772-{code_digest()}"
+    have = [p for p in shared.glob(pattern) if (p / "index.json").exists()]
+    have.sort(key=lambda p: -int(p.name.split("-n", 1)[1].split("-", 1)[0]))
+    if have:
         frames = read_dataset(have[0])[:n]
     if len(frames) < n:
         start, rest = seed + len(frames), n - len(frames)
-        d = own / f"{tier}-s{start}-n{rest}"
-        if not (d / "index.json").exists():
-            dataset(tier, rest, start, d)
-        frames += read_dataset(d)
+        frames += read_dataset(cached_frames(own, tier, start, rest))
     for k, (_, truth) in enumerate(frames):
         if int(truth["seed"]) != seed + k:
             raise RuntimeError(f"{tier}: frame {k} has seed {truth['seed']}, expected {seed + k}")
@@ -492,7 +492,9 @@ def run(
     out: dict = {"n": n, "seed": seed, "tiers": {}, "cases": [], "timing": {}}
     times: dict[str, list[float]] = {k: [] for k in ("trace", "crossings", "classifier", "topology", "total")}
     verdict_ms: list[float] = []
-    for tier in tiers:
+    from ltodo.progress import progress
+
+    for tier in progress(tiers, "knots: tiers"):
         frames = _frames(tier, n, seed, Path(shared_cache), Path(cache))
         per = {s: [] for s in SYSTEMS}
         probs_all, labels_all = [], []

@@ -1,7 +1,9 @@
 """Write a benchmark's latest figures into its own section of ``BENCHMARKS.md``.
 
 Each benchmark owns the text between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->``; other
-sections are left as they are, so benchmarks can be rerun one at a time.
+sections are left as they are, so benchmarks can be rerun one at a time. The README mirrors some
+sections; a benchmark rewrites them there only when asked (``ltodo bench NAME --readme`` sets
+:data:`mirror_readme`), so a quick run on a busy machine never changes the README's figures.
 """
 
 from __future__ import annotations
@@ -41,11 +43,15 @@ def machine() -> str:
 
 
 README = RESULTS.parent / "README.md"
+mirror_readme = False  # ``ltodo bench NAME --readme``: also rewrite the README's copy of the section
 
 
-def write_section(name: str, body: str, path: Path = RESULTS, mirror: Path | None = README) -> None:
+def write_section(name: str, body: str, path: Path = RESULTS, mirror: Path | None = None) -> None:
     """Replace (or append) the section ``name`` with ``body`` in ``path``; also replace it in
-    ``mirror`` (the README's performance section) where that file carries the section's markers."""
+    ``mirror`` (default: the README when :data:`mirror_readme` is set, else nothing) where that
+    file carries the section's markers."""
+    if mirror is None and mirror_readme:
+        mirror = README
     block = f"<!-- bench:{name} -->\n{body.rstrip()}\n\n_{machine()}_\n<!-- /bench:{name} -->"
     pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->.*?<!-- /bench:{re.escape(name)} -->", re.S)
     text = path.read_text() if path.exists() else HEADER

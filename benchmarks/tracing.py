@@ -123,17 +123,17 @@ def run(
     from ltodo.perception.mask import cable_mask, colour_distance
     from ltodo.perception.pipeline import DEFAULT_WEIGHTS, find_endpoints
     from services.perception.cli import read_dataset
-    from services.simulator.cli import dataset
+    from services.simulator.frame_cache import cached_frames
 
     torch.set_num_threads(1)  # as the learned tracer does while tracing; the reference net too
     tracers = {"analytic": AnalyticTracer(), "learned": LearnedTracer.load(weights or DEFAULT_WEIGHTS)}
     cache = Path(cache)
     out: dict = {"tiers": {}, "n": n, "seed": seed}
     learned_steps, learned_time = [], []
-    for tier in tiers:
-        d = cache / f"{tier}-s{seed}-n{n}"
-        if not (d / "index.json").exists():
-            dataset(tier, n, seed, d)
+    from ltodo.progress import progress
+
+    for tier in progress(tiers, "tracing: tiers"):
+        d = cached_frames(cache, tier, seed, n)
         rows = {k: [] for k in tracers}
         alone: list[bool] = []
         for rgb, truth in read_dataset(d):

@@ -201,7 +201,11 @@ BENCHMARKS = {
 def cmd_bench(args: argparse.Namespace) -> int:
     import importlib
 
-    return importlib.import_module(BENCHMARKS[args.name]).main(args.rest)
+    from benchmarks import results
+
+    rest = [a for a in args.rest if a != "--readme"]  # BENCHMARKS.md only, unless asked
+    results.mirror_readme = len(rest) < len(args.rest)
+    return importlib.import_module(BENCHMARKS[args.name]).main(rest)
 
 
 # Commands with parsers (and -h) of their own: `ltodo --help` lists them with the others, and
@@ -284,7 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run a benchmark")
     p.add_argument("name", choices=sorted(BENCHMARKS))
-    p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark")
+    p.add_argument(
+        "rest", nargs=argparse.REMAINDER, help="arguments of the benchmark; --readme also updates the README"
+    )
     p.set_defaults(func=cmd_bench)
 
     for name, (text, _module, _function) in DELEGATED.items():

@@ -44,12 +44,10 @@ def scenes(args: argparse.Namespace) -> tuple[list, list]:
 
     train, val = [], []
     if args.sim > 0:
-        from services.simulator.cli import dataset
+        from services.simulator.frame_cache import cached_frames
 
         for tier in SIM_TRAIN_TIERS:
-            d = Path(args.cache) / f"{tier}-s{args.seed}-n{args.sim}-1032x772"
-            if not (d / "index.json").exists():
-                dataset(tier, args.sim, args.seed, d)
+            d = cached_frames(args.cache, tier, args.seed, args.sim)
             for k, (rgb, truth) in enumerate(read_dataset(d)):
                 sc = scene_from_truth(rgb, truth, "sim")
                 (val if k % VAL_EVERY == VAL_EVERY - 1 else train).append(sc)

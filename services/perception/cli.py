@@ -43,8 +43,10 @@ def write_synth(n: int, seed: int, out: str | Path, width: int = 1032, height: i
         raise ValueError(f"n must be at least 1, got {n}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from ltodo.progress import progress
+
     names = []
-    for k in range(n):
+    for k in progress(range(n), "synth samples"):
         sample = render(seed + k, SynthParams(width=width, height=height))
         d = out / f"{k:06d}"
         d.mkdir(exist_ok=True)
@@ -103,12 +105,10 @@ def _train_images(synth: int, sim: int, seed: int, cache: Path, width: int, heig
         s = render(seed * 100_000 + k, SynthParams(width=width, height=height), with_crossings=False)
         images.append(TrainImage(s.rgb, [c.pixels for c in s.cables], "synth"))
     if sim > 0:
-        from services.simulator.cli import dataset
+        from services.simulator.frame_cache import cached_frames
 
         for tier in SIM_TRAIN_TIERS:
-            d = cache / f"{tier}-s{seed}-n{sim}-{width}x{height}"
-            if not (d / "index.json").exists():
-                dataset(tier, sim, seed, d, width, height)
+            d = cached_frames(cache, tier, seed, sim, width, height)
             for rgb, truth in read_dataset(d):
                 images.append(TrainImage(rgb, [np.asarray(c["pixels"]) for c in truth["cables"]], tier))
     return images
@@ -195,12 +195,10 @@ def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
     t0 = time.monotonic()
     images = [em.synth_image(args.seed * 100_000 + k) for k in range(args.synth)]
     if args.sim > 0:
-        from services.simulator.cli import dataset
+        from services.simulator.frame_cache import cached_frames
 
         for tier in SIM_TRAIN_TIERS:
-            d = Path(args.cache) / f"{tier}-s{args.seed}-n{args.sim}-1032x772"
-            if not (d / "index.json").exists():
-                dataset(tier, args.sim, args.seed, d)
+            d = cached_frames(args.cache, tier, args.seed, args.sim)
             images += [em.from_truth(rgb, truth, tier) for rgb, truth in read_dataset(d)]
     val = [em.synth_image(10_000_000 + k) for k in range(12)]
     data_s = time.monotonic() - t0

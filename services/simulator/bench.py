@@ -74,7 +74,7 @@ def report(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``ltodo bench sim``: measure, print, write the BENCHMARKS.md and README sections."""
+    """``ltodo bench sim``: measure, print, write the BENCHMARKS.md section (the README's: ``--readme``)."""
     import argparse
 
     from benchmarks.results import write_section

@@ -55,8 +55,10 @@ def dataset(scenario: str, n: int, seed: int, out: str | Path, width: int = 1032
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     samples = []
+    from ltodo.progress import progress
+
     with World(CameraModel.overhead(width, height)) as world:
-        for k in range(n):
+        for k in progress(range(n), f"{scenario} frames"):
             info = world.load(scenario, seed + k)
             frame = world.capture()
             truth = world.ground_truth(frame)
