@@ -5,6 +5,7 @@ FROM ${BUILD_IMAGE} AS build
 WORKDIR /src
 COPY proto ./proto
 COPY executor-rs ./executor-rs
+COPY assets/yumi ./assets/yumi
 COPY scripts/cxx-env.sh ./scripts/cxx-env.sh
 RUN . scripts/cxx-env.sh && cd executor-rs && cargo build --release --locked
 FROM ${BASE_IMAGE}

@@ -1,7 +1,9 @@
 """Write ``yumi.urdf`` from the published YuMi (IRB 14000) kinematics table.
 
 The table (joint origins, rpy, limits, maximum speeds) is the public kinematics of the BSD-licensed
-description by Orebro University, quoted in ``shared/reference/stack-notes.md``; geometry and masses
+description by Orebro University, quoted in ``shared/reference/stack-notes.md``. The limits and
+speeds are read from ``yumi_limits.json`` beside this file, the one source the Python library and
+the executor read as well (``tests/test_robot_constants.py`` checks that they agree); geometry and masses
 are the project's own: every link is a capsule-like pair of standard primitives (a cylinder from the
 link origin to the next joint plus a sphere at each end), so the file stays plain URDF that any
 parser (pybullet, the Rust executor's) reads. Run ``python assets/yumi/generate.py`` after changing
@@ -16,6 +18,7 @@ link ``gripper_<side>_tcp`` 0.13 m past the gripper base, between the finger tip
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -23,18 +26,24 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "yumi.urdf"
+LIMITS = {j["abb"]: j for j in json.loads((HERE / "yumi_limits.json").read_text())["joints"]}
 
 PI = math.pi
-# (ABB joint number, origin xyz, rpy, lower deg, upper deg, max speed deg/s); joint 1's origin is
-# the right arm's; the left arm's is mirrored below.
+# (ABB joint number, origin xyz, rpy); joint 1's origin is the right arm's; the left arm's is
+# mirrored below. Limits and speeds come from yumi_limits.json (LIMITS).
+ORIGINS = [
+    (1, (0.05355, -0.0725, 0.41492), (-0.9795, -0.5682, -2.3155)),
+    (2, (0.03, 0.0, 0.1), (PI / 2, 0.0, 0.0)),
+    (7, (-0.03, 0.17283, 0.0), (-PI / 2, 0.0, 0.0)),
+    (3, (-0.04188, 0.0, 0.07873), (PI / 2, -PI / 2, 0.0)),
+    (4, (0.0405, 0.16461, 0.0), (-PI / 2, 0.0, 0.0)),
+    (5, (-0.027, 0.0, 0.10039), (PI / 2, 0.0, 0.0)),
+    (6, (0.027, 0.029, 0.0), (-PI / 2, 0.0, 0.0)),
+]
+# (ABB joint number, origin xyz, rpy, lower deg, upper deg, max speed deg/s) in chain order
 CHAIN = [
-    (1, (0.05355, -0.0725, 0.41492), (-0.9795, -0.5682, -2.3155), -168.5, 168.5, 180.0),
-    (2, (0.03, 0.0, 0.1), (PI / 2, 0.0, 0.0), -143.5, 43.5, 180.0),
-    (7, (-0.03, 0.17283, 0.0), (-PI / 2, 0.0, 0.0), -168.5, 168.5, 180.0),
-    (3, (-0.04188, 0.0, 0.07873), (PI / 2, -PI / 2, 0.0), -123.5, 80.0, 180.0),
-    (4, (0.0405, 0.16461, 0.0), (-PI / 2, 0.0, 0.0), -290.0, 290.0, 400.0),
-    (5, (-0.027, 0.0, 0.10039), (PI / 2, 0.0, 0.0), -88.0, 138.0, 400.0),
-    (6, (0.027, 0.029, 0.0), (-PI / 2, 0.0, 0.0), -229.0, 229.0, 400.0),
+    (abb, xyz, rpy, LIMITS[abb]["lower_deg"], LIMITS[abb]["upper_deg"], LIMITS[abb]["max_speed_deg_s"])
+    for abb, xyz, rpy in ORIGINS
 ]
 LEFT_JOINT_1 = ((0.05355, 0.0725, 0.41492), (0.9781, -0.5716, 2.3180))
 FLANGE_TO_GRIPPER = ((0.0, 0.0, 0.007), (0.0, 0.0, PI))

@@ -19,9 +19,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-# What decides a frame: the simulator package, the robot and table models it loads, and the
-# physics engine's version.
-SOURCES = ("services/simulator/**/*.py", "assets/**/*.urdf", "assets/**/*.json")
+# What decides a frame: the simulator package, the robot and table models and the robot's limits
+# it loads, the library code it uses (the robot's constants, the knot verdict of the ground
+# truth), and the physics engine's version.
+SOURCES = (
+    "services/simulator/**/*.py",
+    "assets/**/*.urdf",
+    "assets/**/*.json",
+    "ltodo/yumi.py",
+    "ltodo/topology/**/*.py",
+)
 ENGINE = "pybullet"
 
 Render = Callable[..., Path]

@@ -14,19 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ltodo import yumi
+
 REPO = Path(__file__).resolve().parents[3]
 YUMI_URDF = REPO / "assets" / "yumi" / "yumi.urdf"
 TABLE_URDF = REPO / "assets" / "table.urdf"
 
-ABB_ORDER = (1, 2, 7, 3, 4, 5, 6)
+ABB_ORDER = yumi.ABB_JOINTS  # (1, 2, 7, 3, 4, 5, 6)
 ARMS = ("left", "right")
 _SIDE = {"left": "l", "right": "r"}
-# The executor's home (executor-rs/src/limits.rs), the usual YuMi ready pose: arms folded, each
-# gripper in front of the body on its own side, pointing forward and down.
-HOME = {
-    "left": np.radians([0.0, -130.0, 135.0, 30.0, 0.0, 40.0, 0.0]),
-    "right": np.radians([0.0, -130.0, -135.0, 30.0, 0.0, 40.0, 0.0]),
-}
+# The executor's home, the usual YuMi ready pose: arms folded, each gripper in front of the body
+# on its own side, pointing forward and down (one source: assets/yumi/yumi_limits.json).
+HOME = {arm: q.copy() for arm, q in yumi.HOME.items()}
 FINGER_OPEN = 0.025  # m per finger
 
 
