@@ -4,13 +4,13 @@
 [--verdict-count 60] [--no-write]``.
 
 **Scenes.** Scenario seeds ``seed .. seed + n - 1`` of each tier (training used seeds below 1000).
-Frames are read from the tracing benchmark's cache (``/tmp/ltodo-bench-tracing/{tier}-s1000-n20``)
-where it exists and the rest are rendered once into ``/tmp/ltodo-bench-knots``. The paper's tiers C1-C3
-are matched by ``loops`` (trivial loops only, some with a "fake knot": an unknot that looks knotted),
-``overhand`` (one knot; ``figure8`` is a second one-knot tier the paper has no number for) and
-``knot_distractors`` (a knot with trivial loops on its tails, plus unknotted distractor cables). The
-cable of interest is cable 0 of the scene, the one whose knot the scenario builds. Truth is its
-``knot_type`` in truth.json, which the simulator verified on the settled cable.
+Frames are read from the tracing benchmark's cache (``/tmp/ltodo-bench-tracing/{tier}-s1000-n20-*``,
+rendered by this code) where it exists and the rest are rendered once into ``/tmp/ltodo-bench-knots``.
+The paper's tiers C1-C3 are matched by ``loops`` (trivial loops only, some with a "fake knot": an
+unknot that looks knotted), ``overhand`` (one knot; ``figure8`` is a second one-knot tier the paper
+has no number for) and ``knot_distractors`` (a knot with trivial loops on its tails, plus unknotted
+distractor cables). The cable of interest is cable 0 of the scene, the one whose knot the scenario
+builds. Truth is its ``knot_type`` in truth.json, which the simulator verified on the settled cable.
 
 **Systems** (each traces the cable of interest from its free end ``endpoint_b``, with every true end
 of the image given to the tracer as a place to stop, as the tracing benchmark does):
@@ -323,18 +323,18 @@ def no_cancellation() -> Iterator[None]:
 def _frames(tier: str, n: int, seed: int, shared: Path, own: Path) -> list[tuple[np.ndarray, dict]]:
     """``n`` frames of ``tier`` from seed ``seed``: the shared cache first, the rest rendered once."""
     from services.perception.cli import read_dataset
-    from services.simulator.cli import dataset
+    from services.simulator.frame_cache import cached_frames, code_digest
 
     frames: list[tuple[np.ndarray, dict]] = []
-    have = sorted(shared.glob(f"{tier}-s{seed}-n*"), key=lambda p: -int(p.name.rsplit("-n", 1)[1]))
-    if have and (have[0] / "index.json").exists():
+    # the tracing benchmark's frames of this code, the most numerous first
+    pattern = f"{tier}-s{seed}-n*-1032x772-{code_digest()}"
+    have = [p for p in shared.glob(pattern) if (p / "index.json").exists()]
+    have.sort(key=lambda p: -int(p.name.split("-n", 1)[1].split("-", 1)[0]))
+    if have:
         frames = read_dataset(have[0])[:n]
     if len(frames) < n:
         start, rest = seed + len(frames), n - len(frames)
-        d = own / f"{tier}-s{start}-n{rest}"
-        if not (d / "index.json").exists():
-            dataset(tier, rest, start, d)
-        frames += read_dataset(d)
+        frames += read_dataset(cached_frames(own, tier, start, rest))
     for k, (_, truth) in enumerate(frames):
         if int(truth["seed"]) != seed + k:
             raise RuntimeError(f"{tier}: frame {k} has seed {truth['seed']}, expected {seed + k}")
@@ -492,7 +492,9 @@ def run(
     out: dict = {"n": n, "seed": seed, "tiers": {}, "cases": [], "timing": {}}
     times: dict[str, list[float]] = {k: [] for k in ("trace", "crossings", "classifier", "topology", "total")}
     verdict_ms: list[float] = []
-    for tier in tiers:
+    from ltodo.progress import progress
+
+    for tier in progress(tiers, "knots: tiers"):
         frames = _frames(tier, n, seed, Path(shared_cache), Path(cache))
         per = {s: [] for s in SYSTEMS}
         probs_all, labels_all = [], []
@@ -614,7 +616,26 @@ def run(
         "max_ms": max(verdict_ms) if verdict_ms else 0.0,
     }
     out["verdict_bench"] = _verdict_bench(_bench_invariants.run(verdict_count, 0))
+    out["close_above_ms"] = _close_above_ms()
     return out
+
+
+def _close_above_ms(points: int = 2000, repeats: int = 3) -> float:
+    """Best of ``repeats`` timings of ``close_above`` (closing the cable above everything and
+    finding its crossings) on a ``points``-point random walk: the diagram step's speed target
+    (well under 50 ms), kept here and not in a unit test, whose verdict must not depend on how
+    busy the machine is."""
+    from ltodo.topology.curves import random_walk
+    from ltodo.topology.diagram import close_above
+
+    walk = random_walk(np.random.default_rng(3), 800, n=points)
+    close_above(walk)  # warm up
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        close_above(walk)
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
 
 
 def _verdict_bench(samples) -> dict:
@@ -755,6 +776,11 @@ def report(r: dict) -> str:
             f"| {v['checked']} | {v['wrong']} |"
         )
     lines.append(f"\nWorst verdict up to 30 crossings after simplification: {vb['worst_upto30_ms']:.1f} ms.")
+    if "close_above_ms" in r:
+        lines.append(
+            f"\nClosing a 2000-point cable above everything and finding its crossings (`close_above`, "
+            f"best of 3): {r['close_above_ms']:.1f} ms (target: well under 50 ms)."
+        )
     return "\n".join(lines)
 
 
