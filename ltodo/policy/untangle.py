@@ -62,6 +62,8 @@ class UntangleParameters:
         workspace_centre: (x, y) the exposure move drags towards.
         working_end_radius: pixels within which a detected endpoint is the working end again.
         retrace_back: trace points between the two grasps of a partial dilation.
+        min_grasp_separation: least distance between the two grasps of a dilation (the YuMi's
+            gripper bases are 6 x 5 cm: two hands closer than about 9 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
         verify: run the verification reveal move before stopping.
         separation_lift, separation_distance: the endpoint separation move.
@@ -76,7 +78,8 @@ class UntangleParameters:
     workspace_centre: tuple[float, float] = (0.42, 0.0)
     working_end_radius: float = 60.0
     retrace_back: int = 12
-    max_refusals: int = 16
+    min_grasp_separation: float = 0.09
+    max_refusals: int = 24
     verify: bool = True
     separation_lift: float = 0.15
     separation_distance: float = 0.2
@@ -409,21 +412,43 @@ class Untangle(Policy):
         distance: float,
         partial: bool = False,
     ) -> Iterator[Action]:
-        """Dilation candidates: the points as found, arms by side (then swapped), hands turned,
-        then nearby points on the cable."""
+        """Dilation candidates: the points as found (the pinch moved out along the cable until the
+        two hands fit side by side), arms by side, hands turned, then the arms swapped; then nearby
+        points on the cable, arms by side first (crossed arms rarely clear each other)."""
+        pairs = []
         for ci in planner.indices_near(path, cage_i):
             for pi in planner.indices_near(path, pinch_i)[:2]:
-                cage = planner.pose(path, ci)
-                pinch = planner.pose(path, pi)
-                arms = ("left", "right") if cage.position[1] >= pinch.position[1] else ("right", "left")
-                for ca, pa in (arms, arms[::-1]):
-                    for cflip in (False, True):
-                        for pflip in (False, True):
-                            c = cage.with_arm(ca)
-                            p = pinch.with_arm(pa)
-                            yield CagePinchDilation(
-                                c.flipped() if cflip else c, p.flipped() if pflip else p, distance, partial
-                            )
+                pi = self._apart(planner, path, ci, pi)
+                if pi is not None and (ci, pi) not in pairs:
+                    pairs.append((ci, pi))
+        order = [(pair, swap) for pair in pairs[:1] for swap in (False, True)]
+        order += [(pair, swap) for swap in (False, True) for pair in pairs[1:]]
+        for (ci, pi), swap in order:
+            cage, pinch = planner.pose(path, ci), planner.pose(path, pi)
+            arms = ("left", "right") if cage.position[1] >= pinch.position[1] else ("right", "left")
+            ca, pa = arms[::-1] if swap else arms
+            for cflip in (False, True):
+                for pflip in (False, True):
+                    c, p = cage.with_arm(ca), pinch.with_arm(pa)
+                    yield CagePinchDilation(
+                        c.flipped() if cflip else c, p.flipped() if pflip else p, distance, partial
+                    )
+
+    def _apart(self, planner: GraspPlanner, path: np.ndarray, ci: int, pi: int) -> int | None:
+        """The pinch index ``pi``, or the first one further from ``ci`` along the trace whose point
+        is at least ``min_grasp_separation`` from the cage's (two grippers side by side need about
+        that much room); None when the trace ends first."""
+        step = 1 if pi >= ci else -1
+        cage = np.array(planner.pose(path, ci).position[:2])
+        j = pi
+        while 0 <= j < len(path):
+            if (
+                float(np.linalg.norm(np.array(planner.pose(path, j).position[:2]) - cage))
+                >= self.params.min_grasp_separation
+            ):
+                return j
+            j += step
+        return None
 
     def _separations(self, planner: GraspPlanner, a: np.ndarray, b: np.ndarray) -> Iterator[Action]:
         path = np.vstack([a, b])

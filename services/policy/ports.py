@@ -229,18 +229,38 @@ class ExecutorRobot:
     ``settle_steps``: physics steps run after each motion's last setpoint (lockstep only), so the
     cable has come to rest before the next capture, as it would have on a real table by the time
     the arm is out of the way. ``lockstep`` False (a real robot, or a free-running simulator):
-    no stepping, the motion's end is the result."""
+    no stepping, the motion's end is the result. ``clear_view``: after each primitive the arms go
+    home, out of the overhead camera's view (a primitive ends with the hands 5 cm over the table,
+    where they hide the cable and confuse the tracer)."""
 
     def __init__(
-        self, bus: Bus, lockstep: bool = True, settle_steps: int = 250, timeout: float = 120.0
+        self,
+        bus: Bus,
+        lockstep: bool = True,
+        settle_steps: int = 250,
+        timeout: float = 120.0,
+        clear_view: bool = True,
     ) -> None:
         self.client = ExecutorClient(bus)
         self.bus, self.lockstep, self.settle_steps, self.timeout = bus, lockstep, settle_steps, timeout
-        self.commands: list[motion_pb2.MotionCommand] = []  # the last command sent, for decisions
+        self.clear_view = clear_view
 
     def run(self, action: A.Action) -> MotionOutcome:
+        outcome = self._run(action, self.settle_steps)
+        if self.clear_view and outcome.status != "refused" and not isinstance(action, A.Home | A.JointMove):
+            home = self._run(A.Home(), 0)
+            if home.status != "succeeded":
+                # Not fatal: the next primitive plans from wherever the arms are; the camera may
+                # see a hand this time, and the decision says so.
+                note = f"arms not home after {action.name} ({home.code}: {home.message[:160]})"
+                return MotionOutcome(
+                    outcome.status, outcome.code, f"{outcome.message} {note}".strip(), outcome.duration,
+                    outcome.planning_seconds,
+                )  # fmt: skip
+        return outcome
+
+    def _run(self, action: A.Action, settle_steps: int) -> MotionOutcome:
         command = command_for(action)
-        self.last_command = command
         t0 = time.monotonic()
         try:
             ack = self.client.submit(command)
@@ -257,7 +277,7 @@ class ExecutorRobot:
         result = motion.result
         if self.lockstep:
             try:
-                step_after(self.bus, result, steps=self.settle_steps, timeout=self.timeout)
+                step_after(self.bus, result, steps=settle_steps, timeout=self.timeout)
             except BusError as exc:
                 return MotionOutcome("failed", "TIMEOUT", f"simulator: {exc}", result.duration, planned)
         if result.status == motion_pb2.MOTION_STATUS_SUCCEEDED:

@@ -8,11 +8,14 @@ scenario was loaded; :func:`placement` says where the cables are now (off the ta
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from services.simulator.world import grasp as grasps
+
+log = logging.getLogger(__name__)
 
 # The camera's workspace on the table (assets/table.urdf: x 0.14..0.76 m, y -0.42..0.42 m), with
 # 2 cm of slack: a capsule centre beyond it, or more than 1 cm below the table top, has left the
@@ -58,6 +61,12 @@ class HealthMonitor:
     def sample(self, world) -> None:
         h = self.health
         c = world.checks()
+        if c.max_penetration > 0.005 >= h.max_penetration or c.max_joint_gap > 0.010 >= h.max_joint_gap:
+            log.warning(
+                "physics check failed at step %d: joint gap %.1f mm, strand overlap %.1f mm; grasps %s",
+                world.steps, c.max_joint_gap * 1000, c.max_penetration * 1000,
+                {name: (g.kind, g.cable, g.capsule) for name, g in world.grasps.items()},
+            )  # fmt: skip
         h.max_joint_gap = max(h.max_joint_gap, c.max_joint_gap)
         h.max_penetration = max(h.max_penetration, c.max_penetration)
         h.max_cage_offset = max(h.max_cage_offset, cage_offset(world))

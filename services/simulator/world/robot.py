@@ -76,9 +76,11 @@ class Robot:
         self.lower = {}
         self.upper = {}
         for arm in ARMS:
-            infos = [p.getJointInfo(self.body, j, physicsClientId=client) for j in self.joints[arm]]
-            self.lower[arm] = np.array([i[8] for i in infos])
-            self.upper[arm] = np.array([i[9] for i in infos])
+            # Setpoints are checked against the exact limits of the one source (yumi_limits.json),
+            # not the URDF's: it prints them to 5 decimals (138 deg -> 2.40855, below the
+            # executor's 2.4085544), and a setpoint at the limit was refused as outside it.
+            self.lower[arm] = np.asarray(yumi.LIMITS.lower, dtype=float).copy()
+            self.upper[arm] = np.asarray(yumi.LIMITS.upper, dtype=float).copy()
         for j in range(-1, p.getNumJoints(self.body, physicsClientId=client)):
             p.changeDynamics(self.body, j, lateralFriction=0.6, physicsClientId=client)
         self.targets = {arm: HOME[arm].copy() for arm in ARMS}
