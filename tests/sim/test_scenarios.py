@@ -33,8 +33,8 @@ def check_scene(world, name: str, seed: int) -> None:
     assert checks.max_joint_gap < MAX_GAP, checks
     assert checks.max_penetration < MAX_PENETRATION, checks
     lines = world.centrelines()
-    # independent check of the knot type of every cable, on its 3D centreline
-    types = [invariant.knot_type(c) for c in lines]
+    # independent check of the knot type of every cable, on its whole 3D axis (centres and ends)
+    types = [invariant.knot_type(c.axis_points(world.client)) for c in world.cables]
     assert types == info.knot_types
     truth = world.ground_truth()
     assert [c.knot_type for c in truth.cables] == types

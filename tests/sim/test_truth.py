@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from services.simulator.world import CableParams, World
 from services.simulator.world import truth as truth_mod
+from services.simulator.world.cable import Cable
+
+# the states of tests/topology/test_end_under_strand.py
+FIXTURES = Path(__file__).parents[1] / "topology" / "fixtures"
 
 
 def owner(truth, seg_value: int) -> tuple[int, int] | None:
@@ -81,3 +89,25 @@ def test_knot_type_uses_ltodo_topology_when_available():
     curve = np.column_stack([np.sin(t) + 2 * np.sin(2 * t), np.cos(t) - 2 * np.cos(2 * t), -np.sin(3 * t)])
     assert truth_mod.knot_type(np.roll(curve, -150, axis=0)[4:-4]) == "3_1"
     assert truth_mod.KNOT_TYPE_SOURCE == "ltodo.topology"
+
+
+@pytest.mark.parametrize("name", ["figure8_seed0_dilation2", "figure8_seed0_standing3"])
+def test_knot_type_counts_an_end_capsule_that_runs_under_a_strand(name):
+    """Regression (untangling-feasibility.md's "detection miss"): a figure8 state whose tail's last
+    capsule runs under a strand, its centre short of it in plan and its end beyond. Closing the
+    capsule centres above said 4_1; the whole axis, centres and both ends, is the unknot (and is
+    what the knot detection finds). The chain is respawned on the state's joint points."""
+    state = json.loads((FIXTURES / f"{name}.json").read_text())
+    joints = np.asarray(state["joints_m"], dtype=float)
+    with World(robot=False) as w:
+        params = CableParams(length=(len(joints) - 1) * 0.02)
+        w.cables.append(Cable.spawn(w.client, joints, params, np.random.default_rng(0)))
+        cable = w.cables[0]
+        axis = cable.axis_points(w.client)
+        centres = cable.centres(w.client)
+        assert np.array_equal(axis[1:-1], centres) and len(axis) == len(centres) + 2
+        # the chain's two ends (to within the joint points' spacing error, under 0.1 mm)
+        assert np.allclose(axis[[0, -1]], joints[[0, -1]], atol=2e-4)
+        truth = w.ground_truth()
+        assert truth_mod.knot_type(truth.cables[0].centreline) == "4_1"  # the centres alone
+        assert truth.cables[0].knot_type == "0_1"

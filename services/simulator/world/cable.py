@@ -248,6 +248,17 @@ class Cable:
         """The ordered centreline: capsule centres (n, 3), world frame, metres."""
         return self.poses(client)[0]
 
+    def axis_points(self, client: int) -> np.ndarray:
+        """The whole cable axis (n + 2, 3): its first end, the capsule centres, its last end.
+
+        The ends are half a segment beyond the end capsules' centres along their axes, where the
+        chain's axis ends (each capsule's cap reaches one radius farther). The capsule centres alone
+        leave out half a segment (10 mm) at each end: an end whose last capsule runs under a strand
+        is then read as stopping short of it, and the knot type closed above can be wrong."""
+        pos, quat = self.poses(client)
+        half = _z_axes(quat[[0, -1]]) * (self.params.segment_length / 2)
+        return np.vstack([pos[:1] - half[:1], pos, pos[-1:] + half[1:]])
+
     def axes(self, quats: np.ndarray) -> np.ndarray:
         """Unit capsule axes (n, 3) from quaternions (n, 4)."""
         return _z_axes(quats)

@@ -2,7 +2,9 @@
 
 Per cable: the ordered centreline (capsule centres, world frame), its pixels, per-point visibility
 (depth test against the rendered depth), the endpoints in pixels, the segmentation id of its first
-capsule, and its knot type closed above. Per crossing in the image: the two centreline segments
+capsule, and its knot type closed above (of the whole axis, :meth:`Cable.axis_points`: the capsule
+centres and the two ends half a segment beyond them, so that an end whose last capsule runs under a
+strand counts as under it). Per crossing in the image: the two centreline segments
 whose projections intersect (within one cable or across cables), which is over (higher in the
 world), the height gap, and the crossing pixel.
 

@@ -174,7 +174,7 @@ class World:
             if reason is None:
                 self.scenario, self.seed = name, int(seed)
                 settle = self._settle()
-                types = [knot_type(c.centres(self.client)) for c in self.cables]
+                types = [knot_type(c.axis_points(self.client)) for c in self.cables]
                 inside = all(WORKSPACE.contains(c[:, :2], margin=-SETTLE_DRIFT) for c in self.centrelines())
                 if not inside:
                     reason = "drifted out of the workspace while settling"
@@ -425,7 +425,7 @@ class World:
                     centres,
                     uv,
                     vis,
-                    knot_type(centres),
+                    knot_type(cable.axis_points(self.client)),
                     cable.bodies[0],
                     list(cable.bodies),
                     cable.params.radius,
