@@ -5,7 +5,7 @@ ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo d
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
-ltodo bench NAME         benchmark roundtrip|sim|tracing|crossings|endpoints|executor|knots -> BENCHMARKS.md
+ltodo bench NAME         benchmark roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology --input FILE.json [--json]   crossings, cancellation, knots, exact knot type
 ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
@@ -45,6 +45,7 @@ def _stack(args: argparse.Namespace) -> launcher.Stack:
         services=services if services is not None else launcher.PYTHON_SERVICES,
         scale=_scale(args.scale),
         executor=not args.no_executor,
+        pace=args.pace,
     )
 
 
@@ -99,6 +100,7 @@ def _up_detached(args: argparse.Namespace, run_dir: Path) -> int:
         argv += ["--scale", item]
     if args.no_executor:
         argv.append("--no-executor")
+    argv += ["--pace", args.pace]
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / launcher.STATE_FILE).unlink(missing_ok=True)
     with open(run_dir / "supervisor.log", "ab") as log:
@@ -194,6 +196,7 @@ BENCHMARKS = {
     "crossings": "benchmarks.crossings",
     "endpoints": "benchmarks.endpoints",
     "executor": "benchmarks.executor",
+    "pace": "benchmarks.pace",
     "knots": "benchmarks.knots",
 }
 
@@ -233,6 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
             help="replicas of a service, e.g. perception=2",
         )
         p.add_argument("--no-executor", action="store_true")
+        p.add_argument(
+            "--pace",
+            choices=launcher.PACES,
+            default="auto",
+            help="the executor's pace; auto: lockstep with a lockstep simulator, else realtime",
+        )
         p.add_argument("--timeout", type=float, default=60.0, help="seconds to become ready")
 
     p = sub.add_parser("router", help="run a Zenoh router")

@@ -5,6 +5,12 @@ its own session (so a terminal's Ctrl-C reaches only the launcher, which then st
 order: services and executor first, the router last). It records what it started in
 ``<run dir>/stack.json`` so that ``ltodo down`` from another terminal stops the same processes, and it
 escalates to SIGKILL on anything that ignores SIGTERM, so nothing is left behind.
+
+The executor's pace follows the simulator (:func:`executor_pace`): with a simulator in lockstep
+(its default) the executor streams at lockstep pace, as fast as physics takes setpoints, because
+an experiment has no reason to wait on the wall clock where nothing real moves; without a
+simulator (a real robot) it keeps its real-time pace. ``--pace`` (or ``LTODO_PACE``, which the
+executor reads itself) overrides that.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 PYTHON_SERVICES = ("simulator", "perception", "topology", "policy", "recorder")
 DEFAULT_PORT = 7447
 STATE_FILE = "stack.json"
+PACES = ("auto", "realtime", "lockstep")
 
 
 class LaunchError(RuntimeError):
@@ -86,6 +94,33 @@ def pid_alive(pid: int) -> bool:
         return False
 
 
+def simulator_lockstep(env: Mapping[str, str] | None = None) -> bool:
+    """Whether the simulator this launcher starts will run in lockstep: its own setting, resolved
+    the way it resolves it (defaults, ``LTODO_CONFIG``, ``LTODO_*``), so the two cannot disagree."""
+    from services.runtime.config import load_config
+    from services.simulator.service import SimulatorConfig
+
+    return load_config(SimulatorConfig, [], env=os.environ if env is None else env).lockstep
+
+
+def executor_pace(pace: str, services: tuple[str, ...], env: Mapping[str, str] | None = None) -> str | None:
+    """The ``--pace`` to start the executor with, or None to leave it to ``LTODO_PACE``.
+
+    ``auto``: an explicit ``LTODO_PACE`` wins (the executor reads it); otherwise ``lockstep`` when
+    the stack runs a simulator in lockstep, ``realtime`` when it runs none (a robot) or one on the
+    wall clock (which takes setpoints as they come and must get them at the control rate)."""
+    env = os.environ if env is None else env
+    if pace not in PACES:
+        raise LaunchError(f"unknown pace {pace!r}; known: {', '.join(PACES)}")
+    if pace != "auto":
+        return pace
+    if env.get("LTODO_PACE"):
+        return None
+    if "simulator" in services and simulator_lockstep(env):
+        return "lockstep"
+    return "realtime"
+
+
 @dataclass
 class Child:
     """One process of the stack."""
@@ -109,6 +144,7 @@ class Stack:
     services: tuple[str, ...] = PYTHON_SERVICES
     scale: dict[str, int] = field(default_factory=dict)
     executor: bool = True
+    pace: str = "auto"  # the executor's pace: auto (follows the simulator), realtime or lockstep
     children: list[Child] = field(default_factory=list)
 
     @property
@@ -121,12 +157,11 @@ class Stack:
         out = [Child("router", [*py, "services.cli", "router", "--listen", self.endpoint])]
         common = ["--connect", self.endpoint]
         if self.executor:
-            out.append(
-                Child(
-                    "executor-1",
-                    [str(executor_binary()), "run", *common, "--instance", "executor-1"],
-                )
-            )
+            argv = [str(executor_binary()), "run", *common, "--instance", "executor-1"]
+            pace = executor_pace(self.pace, self.services)
+            if pace is not None:
+                argv += ["--pace", pace]
+            out.append(Child("executor-1", argv))
         for name in self.services:
             if name not in PYTHON_SERVICES:
                 raise LaunchError(f"unknown service {name!r}; known: {', '.join(PYTHON_SERVICES)}")

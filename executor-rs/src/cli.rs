@@ -10,7 +10,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::{LogFormat, NodeConfig, Overrides};
+use crate::config::{LogFormat, NodeConfig, Overrides, Pace};
 use crate::supervisor::RobotModel;
 use crate::{bench, codec, node, plan_json, planner, registry};
 
@@ -72,6 +72,18 @@ pub struct RunArgs {
     /// deadline first (default true; false: one thread).
     #[arg(long)]
     pub paired_loop: Option<bool>,
+    /// realtime: one setpoint per control period on the wall clock (a robot; the default);
+    /// lockstep: as fast as a lockstep simulator takes them, flow-controlled by ltodo/sim/clock.
+    #[arg(long, value_enum)]
+    pub pace: Option<Pace>,
+    /// Lockstep pace: most setpoints published ahead of what the simulator reports taken
+    /// (default 16).
+    #[arg(long)]
+    pub lockstep_window: Option<u32>,
+    /// Lockstep pace: milliseconds the simulator may take no setpoint before the motion fails
+    /// (default 10000).
+    #[arg(long)]
+    pub lockstep_stall_ms: Option<f64>,
     /// Instance name used in the status and liveliness keys.
     #[arg(long)]
     pub instance: Option<String>,
@@ -110,6 +122,9 @@ fn run(args: RunArgs) -> ExitCode {
         control_period_ms: args.control_period_ms,
         spin_margin_us: args.spin_margin_us,
         paired_loop: args.paired_loop,
+        pace: args.pace,
+        lockstep_window: args.lockstep_window,
+        lockstep_stall_ms: args.lockstep_stall_ms,
         instance: args.instance,
         registry: args.registry,
         urdf: args.urdf,
@@ -129,6 +144,9 @@ fn run(args: RunArgs) -> ExitCode {
         control_period_ms = config.control_period_ms,
         spin_margin_us = config.spin_margin_us,
         paired_loop = config.paired_loop,
+        pace = config.pace.as_str(),
+        lockstep_window = config.lockstep_window,
+        lockstep_stall_ms = config.lockstep_stall_ms,
         instance = %config.instance,
         registry = %config
             .registry

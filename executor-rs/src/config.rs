@@ -6,6 +6,9 @@
 //! | Zenoh endpoints to connect to | `tcp/127.0.0.1:7447` | `LTODO_CONNECT` (comma-separated) | `--connect` (repeatable or comma-separated) |
 //! | control period, milliseconds | 4 (YuMi EGM rate, 250 Hz) | `LTODO_CONTROL_PERIOD_MS` | `--control-period-ms` |
 //! | spin margin, microseconds: the setpoint loop spins this long before each deadline instead of sleeping | 300, or a quarter of a shorter period | `LTODO_SPIN_MARGIN_US` | `--spin-margin-us` |
+//! | pace: `realtime` (one setpoint per control period on the wall clock, for a robot) or `lockstep` (as fast as a lockstep simulator takes them, flow-controlled by `ltodo/sim/clock`) | `realtime` | `LTODO_PACE` | `--pace` |
+//! | lockstep window: most setpoints published ahead of what the simulator reports taken | 16 | `LTODO_LOCKSTEP_WINDOW` | `--lockstep-window` |
+//! | lockstep stall timeout, milliseconds: a simulator that takes nothing this long fails the motion | 10000 | `LTODO_LOCKSTEP_STALL_MS` | `--lockstep-stall-ms` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
 //! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |
@@ -50,6 +53,42 @@ impl std::str::FromStr for LogFormat {
     }
 }
 
+/// How setpoints are paced (see [`crate::stream`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Pace {
+    /// One setpoint per control period on the wall clock: what a real robot needs (the default).
+    Realtime,
+    /// As fast as a simulator in lockstep takes them, flow-controlled by its clock: for
+    /// experiments, where waiting on the wall clock moves nothing real.
+    Lockstep,
+}
+
+impl Pace {
+    /// The name used on the command line, in the environment and in the status details.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Pace::Realtime => "realtime",
+            Pace::Lockstep => "lockstep",
+        }
+    }
+}
+
+impl std::str::FromStr for Pace {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "realtime" => Ok(Pace::Realtime),
+            "lockstep" => Ok(Pace::Lockstep),
+            other => Err(format!("`{other}` is not a pace (realtime or lockstep)")),
+        }
+    }
+}
+
+/// Largest accepted lockstep window: below the hand-off queue to the publisher thread
+/// ([`crate::node::HANDOFF_CAPACITY`]), so flow control, not the queue, bounds what is in flight.
+pub const MAX_LOCKSTEP_WINDOW: u32 = 512;
+
 /// Resolved configuration of `executor-rs run`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NodeConfig {
@@ -63,6 +102,12 @@ pub struct NodeConfig {
     /// Stream with a helper thread on a second CPU that publishes a setpoint when it reaches the
     /// deadline first ([`crate::stream::stream_paired`]); off: one thread.
     pub paired_loop: bool,
+    /// Real-time or lockstep pace.
+    pub pace: Pace,
+    /// Lockstep: most setpoints published ahead of what the simulator reports taken.
+    pub lockstep_window: u32,
+    /// Lockstep: milliseconds without a setpoint taken before the motion fails.
+    pub lockstep_stall_ms: f64,
     /// Unique name of this process on the bus (in the status and liveliness keys).
     pub instance: String,
     /// Registry file to check against; `None` means the copy embedded at build time.
@@ -83,6 +128,9 @@ impl Default for NodeConfig {
             control_period_ms: DEFAULT_CONTROL_PERIOD_MS,
             spin_margin_us: crate::stream::SPIN_MARGIN.as_secs_f64() * 1e6,
             paired_loop: true,
+            pace: Pace::Realtime,
+            lockstep_window: crate::stream::DEFAULT_LOCKSTEP_WINDOW,
+            lockstep_stall_ms: crate::stream::DEFAULT_STALL_TIMEOUT.as_secs_f64() * 1e3,
             instance: format!("executor-{}", std::process::id()),
             registry: None,
             urdf: None,
@@ -103,6 +151,12 @@ pub struct Overrides {
     pub spin_margin_us: Option<f64>,
     /// `--paired-loop`.
     pub paired_loop: Option<bool>,
+    /// `--pace`.
+    pub pace: Option<Pace>,
+    /// `--lockstep-window`.
+    pub lockstep_window: Option<u32>,
+    /// `--lockstep-stall-ms`.
+    pub lockstep_stall_ms: Option<f64>,
     /// `--instance`.
     pub instance: Option<String>,
     /// `--registry`.
@@ -186,6 +240,27 @@ impl NodeConfig {
                 }
             };
         }
+        if let Some(value) = env("LTODO_PACE") {
+            config.pace = value.parse().map_err(|e: String| error("LTODO_PACE", e))?;
+        }
+        if let Some(value) = env("LTODO_LOCKSTEP_WINDOW") {
+            config.lockstep_window = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_LOCKSTEP_WINDOW",
+                    format!("`{value}` is not a number of setpoints"),
+                )
+            })?;
+            config.check_window("LTODO_LOCKSTEP_WINDOW")?;
+        }
+        if let Some(value) = env("LTODO_LOCKSTEP_STALL_MS") {
+            config.lockstep_stall_ms = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_LOCKSTEP_STALL_MS",
+                    format!("`{value}` is not a number of milliseconds"),
+                )
+            })?;
+            config.check_stall("LTODO_LOCKSTEP_STALL_MS")?;
+        }
         if let Some(value) = env("LTODO_INSTANCE") {
             config.instance = value;
             config.check_instance("LTODO_INSTANCE")?;
@@ -229,6 +304,17 @@ impl NodeConfig {
         }
         if let Some(value) = overrides.spin_margin_us {
             config.spin_margin_us = value;
+        }
+        if let Some(value) = overrides.pace {
+            config.pace = value;
+        }
+        if let Some(value) = overrides.lockstep_window {
+            config.lockstep_window = value;
+            config.check_window("--lockstep-window")?;
+        }
+        if let Some(value) = overrides.lockstep_stall_ms {
+            config.lockstep_stall_ms = value;
+            config.check_stall("--lockstep-stall-ms")?;
         }
         // The margin is checked against the period it ends up with, wherever either came from;
         // not given, it is the default or a quarter of a shorter period.
@@ -282,6 +368,28 @@ impl NodeConfig {
         Ok(())
     }
 
+    fn check_window(&self, source: &str) -> Result<(), ConfigError> {
+        let n = self.lockstep_window;
+        if !(1..=MAX_LOCKSTEP_WINDOW).contains(&n) {
+            return Err(error(
+                source,
+                format!("lockstep window {n} is outside [1, {MAX_LOCKSTEP_WINDOW}] setpoints"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_stall(&self, source: &str) -> Result<(), ConfigError> {
+        let ms = self.lockstep_stall_ms;
+        if !ms.is_finite() || !(1.0..=3_600_000.0).contains(&ms) {
+            return Err(error(
+                source,
+                format!("lockstep stall timeout {ms} ms is outside [1, 3600000] ms"),
+            ));
+        }
+        Ok(())
+    }
+
     fn check_instance(&self, source: &str) -> Result<(), ConfigError> {
         let ok = !self.instance.is_empty()
             && self
@@ -319,6 +427,14 @@ impl NodeConfig {
     /// The setpoint loop's spin margin.
     pub fn spin_margin(&self) -> Duration {
         Duration::from_secs_f64(self.spin_margin_us / 1e6)
+    }
+
+    /// Flow control of the lockstep pace.
+    pub fn lockstep(&self) -> crate::stream::LockstepParams {
+        crate::stream::LockstepParams {
+            window: self.lockstep_window,
+            stall_timeout: Duration::from_secs_f64(self.lockstep_stall_ms / 1e3),
+        }
     }
 }
 
@@ -412,6 +528,40 @@ mod tests {
         assert!(config.paired_loop, "the flag wins over the environment");
         let err = from_env(&[("LTODO_PAIRED_LOOP", "maybe")]).unwrap_err();
         assert_eq!(err.source_name, "LTODO_PAIRED_LOOP");
+    }
+
+    #[test]
+    fn the_pace_is_realtime_unless_lockstep_is_asked_for() {
+        let config = from_env(&[]).unwrap();
+        assert_eq!(config.pace, Pace::Realtime);
+        assert_eq!(config.lockstep(), crate::stream::LockstepParams::default());
+        let config = from_env(&[
+            ("LTODO_PACE", "lockstep"),
+            ("LTODO_LOCKSTEP_WINDOW", "8"),
+            ("LTODO_LOCKSTEP_STALL_MS", "2500"),
+        ])
+        .unwrap();
+        assert_eq!(config.pace, Pace::Lockstep);
+        assert_eq!(config.lockstep().window, 8);
+        assert_eq!(config.lockstep().stall_timeout, Duration::from_millis(2500));
+        let flags = Overrides {
+            pace: Some(Pace::Realtime),
+            lockstep_window: Some(25),
+            ..Overrides::default()
+        };
+        let config = NodeConfig::resolve(env(&[("LTODO_PACE", "lockstep")]), &flags).unwrap();
+        assert_eq!(config.pace, Pace::Realtime, "the flag wins over the environment");
+        assert_eq!(config.lockstep_window, 25);
+        for (key, bad) in [
+            ("LTODO_PACE", "fast"),
+            ("LTODO_LOCKSTEP_WINDOW", "0"),
+            ("LTODO_LOCKSTEP_WINDOW", "100000"),
+            ("LTODO_LOCKSTEP_STALL_MS", "nan"),
+            ("LTODO_LOCKSTEP_STALL_MS", "0"),
+        ] {
+            let err = from_env(&[(key, bad)]).unwrap_err();
+            assert_eq!(err.source_name, key, "{bad}");
+        }
     }
 
     #[test]

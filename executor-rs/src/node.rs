@@ -14,6 +14,7 @@
 //! | `ltodo/executor/gripper` | publisher | `GripperCommand`, in stream order with the setpoints |
 //! | `ltodo/status/executor/<instance>` | queryable | `StatusRequest` -> `ServiceStatus` |
 //! | `ltodo/alive/executor/<instance>` | liveliness token | - |
+//! | `ltodo/sim/clock` | subscriber, lockstep pace only | `SimClock`: what the simulator has taken |
 //!
 //! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
 //! message name as schema (e.g. `application/protobuf;ltodo_msgs.CommandAck`). Replies are sent on
@@ -36,6 +37,12 @@
 //! what it achieved is logged and reported in the status details (`realtime`). The command thread,
 //! which plans, runs at a lower `SCHED_FIFO` priority when permitted, so planning stays a few
 //! milliseconds on a loaded machine and never delays a setpoint.
+//!
+//! With `--pace lockstep` each motion is streamed by [`stream::stream_lockstep`] instead: the
+//! node subscribes to `ltodo/sim/clock`, a Zenoh callback copies each clock's
+//! `last_command_id` and `setpoints_taken` into a [`SimClockReport`], and the streaming thread
+//! publishes as far ahead of that as the window allows. The result of a motion then follows the
+//! simulator's taking of its last setpoint. The status details say which pace runs (`pace`).
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
@@ -50,11 +57,13 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
-use crate::config::NodeConfig;
+use crate::config::{NodeConfig, Pace};
 use crate::limits::scaled_robot_limits;
 use crate::msgs;
 use crate::registry::{self, LoadedRegistry};
-use crate::stream::{self, Interrupt, InterruptKind, SetpointSink, StreamParams};
+use crate::stream::{
+    self, Interrupt, InterruptKind, LockstepParams, SetpointSink, SimClockReport, StreamParams,
+};
 use crate::supervisor::{Decision, Motion, Outcome, RobotModel, Supervisor};
 use crate::validate::CAPABILITIES;
 
@@ -112,6 +121,10 @@ fn lock(supervisor: &Mutex<Supervisor>) -> MutexGuard<'_, Supervisor> {
 /// Setpoints the publisher thread may fall behind before the real-time thread drops them: about
 /// four seconds at the default 4 ms period. The queue is allocated once, at start.
 pub const HANDOFF_CAPACITY: usize = 1024;
+
+// The lockstep window must bound what is in flight before the hand-off queue does (with room for
+// the gripper commands between setpoints).
+const _: () = assert!(2 * crate::config::MAX_LOCKSTEP_WINDOW as usize <= HANDOFF_CAPACITY);
 
 /// What the streaming thread hands to the publisher thread, in publication order.
 enum Outgoing {
@@ -258,6 +271,9 @@ struct LoopSettings {
     spin_margin: Duration,
     /// With the helper thread ([`stream::stream_paired`]).
     paired: bool,
+    /// Lockstep pace: the simulator's clock and the flow control ([`stream::stream_lockstep`]);
+    /// `None`: real-time pace.
+    lockstep: Option<(Arc<SimClockReport>, LockstepParams)>,
 }
 
 fn streaming_thread(
@@ -272,6 +288,7 @@ fn streaming_thread(
         period,
         spin_margin,
         paired,
+        lockstep,
     } = settings;
     let rt = crate::rt::setup_current_thread(true, crate::rt::FIFO_PRIORITY);
     if rt.fifo_priority.is_some() && rt.memory_locked {
@@ -296,10 +313,12 @@ fn streaming_thread(
             dropped: AtomicU32::new(0),
             dropped_gripper: AtomicU32::new(0),
         };
-        let report = if paired {
-            stream::stream_paired(&motion, &sink, &interrupt, &params)
-        } else {
-            stream::stream(&motion, &sink, &interrupt, &params)
+        let report = match &lockstep {
+            Some((clock, flow)) => {
+                stream::stream_lockstep(&motion, &sink, &interrupt, &params, clock.as_ref(), flow)
+            }
+            None if paired => stream::stream_paired(&motion, &sink, &interrupt, &params),
+            None => stream::stream(&motion, &sink, &interrupt, &params),
         };
         let dropped = sink.dropped.load(Ordering::Relaxed);
         let outcome = match report.outcome.clone() {
@@ -339,6 +358,7 @@ fn streaming_thread(
             max_late_us = report.max_lateness.as_micros() as u64,
             mean_late_us = report.mean_lateness.as_micros() as u64,
             stop_planning_us = report.stop_planning.map(|d| d.as_micros() as u64),
+            lockstep_wait_ms = report.lockstep_wait.as_millis() as u64,
             dropped_setpoints = dropped,
             "motion finished"
         );
@@ -427,6 +447,7 @@ struct StatusInfo {
     digest: String,
     started: Instant,
     control_period_ms: f64,
+    pace: Pace,
     connect: String,
     headers: HeaderSource,
     realtime: Arc<std::sync::OnceLock<String>>,
@@ -452,6 +473,7 @@ fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::Se
         capabilities: CAPABILITIES.iter().map(|c| c.to_string()).collect(),
         details: vec![
             detail("control_period_ms", info.control_period_ms.to_string()),
+            detail("pace", info.pace.as_str().to_string()),
             detail("connect", info.connect.clone()),
             detail(
                 "active_command_id",
@@ -535,6 +557,30 @@ pub fn run(
         )?,
     };
 
+    // Lockstep: the simulator's clock, copied by a callback (it only decodes and stores).
+    let lockstep = match config.pace {
+        Pace::Realtime => None,
+        Pace::Lockstep => Some((Arc::new(SimClockReport::default()), config.lockstep())),
+    };
+    let clock_subscriber = match &lockstep {
+        None => None,
+        Some((report, _)) => {
+            let report = report.clone();
+            let key = registry::KEY_SIM_CLOCK;
+            let subscriber = session
+                .declare_subscriber(key)
+                .callback(move |sample| {
+                    match msgs::SimClock::decode(sample.payload().to_bytes().as_ref()) {
+                        Ok(clock) => report.update(clock.last_command_id, clock.setpoints_taken),
+                        Err(e) => tracing::warn!(error = %e, key, "undecodable SimClock dropped"),
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow!("cannot declare subscriber {key}: {e}"))?;
+            Some(subscriber)
+        }
+    };
+
     let (out_tx, out_rx) = mpsc::sync_channel::<Outgoing>(HANDOFF_CAPACITY);
     let publisher = std::thread::Builder::new()
         .name("publisher".into())
@@ -559,6 +605,7 @@ pub fn run(
                         period,
                         spin_margin,
                         paired,
+                        lockstep,
                     },
                     realtime,
                 )
@@ -571,6 +618,7 @@ pub fn run(
         digest: registry.digest.clone(),
         started,
         control_period_ms: config.control_period_ms,
+        pace: config.pace,
         connect: config.connect.join(","),
         headers: HeaderSource::default(),
         realtime,
@@ -637,6 +685,7 @@ pub fn run(
         .map_err(|e| anyhow!("cannot declare liveliness token {alive_key}: {e}"))?;
     tracing::info!(
         command = registry::KEY_COMMAND,
+        pace = config.pace.as_str(),
         status = %status_key,
         alive = %alive_key,
         "executor ready"
@@ -670,6 +719,9 @@ pub fn run(
     note("gripper publisher", outputs.gripper.undeclare().wait());
     note("result publisher", outputs.result.undeclare().wait());
     note("state publisher", outputs.state.undeclare().wait());
+    if let Some(subscriber) = clock_subscriber {
+        note("clock subscriber", subscriber.undeclare().wait());
+    }
     note("session", session.close().wait());
     for e in &errors {
         tracing::warn!(error = %e, "clean-up");

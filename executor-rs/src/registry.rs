@@ -35,6 +35,10 @@ pub enum Kind {
     Queryable,
     /// A liveliness token; carries no payload.
     Liveliness,
+    /// Only in a declaration: the executor subscribes to a key another service publishes (the
+    /// registry lists that key as a publisher of its producer, so this never comes from the file).
+    #[serde(skip)]
+    Subscriber,
 }
 
 impl fmt::Display for Kind {
@@ -43,6 +47,7 @@ impl fmt::Display for Kind {
             Kind::Publisher => "publisher",
             Kind::Queryable => "queryable",
             Kind::Liveliness => "liveliness",
+            Kind::Subscriber => "subscriber",
         })
     }
 }
@@ -208,6 +213,15 @@ impl Declaration {
         }
     }
 
+    /// A subscription to message `M`, which another service publishes.
+    pub fn subscriber<M: Name>(key: &str) -> Self {
+        Self {
+            key: key.into(),
+            kind: Kind::Subscriber,
+            types: Types::Message(M::full_name()),
+        }
+    }
+
     /// A liveliness token.
     pub fn liveliness(key: &str) -> Self {
         Self {
@@ -232,8 +246,12 @@ pub const KEY_GRIPPER: &str = "ltodo/executor/gripper";
 pub const KEY_STATUS: &str = "ltodo/status/{service}/{instance}";
 /// Key template of every process's liveliness token.
 pub const KEY_ALIVE: &str = "ltodo/alive/{service}/{instance}";
+/// Key of the simulator's clock, the flow control of the lockstep pace (subscribed to only then).
+pub const KEY_SIM_CLOCK: &str = "ltodo/sim/clock";
 
-/// Every key the executor declares, with kind and prost full type names.
+/// Every key the executor declares, with kind and prost full type names (the clock subscription
+/// too, though only the lockstep pace declares it: a registry that moved it breaks either pace's
+/// build the same way, and is caught at start whatever the pace).
 pub fn executor_declarations() -> Vec<Declaration> {
     vec![
         Declaration::queryable::<msgs::MotionCommand, msgs::CommandAck>(KEY_COMMAND),
@@ -243,6 +261,7 @@ pub fn executor_declarations() -> Vec<Declaration> {
         Declaration::publisher::<msgs::GripperCommand>(KEY_GRIPPER),
         Declaration::queryable::<msgs::StatusRequest, msgs::ServiceStatus>(KEY_STATUS),
         Declaration::liveliness(KEY_ALIVE),
+        Declaration::subscriber::<msgs::SimClock>(KEY_SIM_CLOCK),
     ]
 }
 
@@ -294,13 +313,18 @@ pub fn check(
                 continue;
             }
         };
-        if entry.kind != decl.kind {
+        // A subscription reads what the registry lists as some other service's publisher.
+        let (kind, produced_here) = match decl.kind {
+            Kind::Subscriber => (Kind::Publisher, false),
+            kind => (kind, true),
+        };
+        if entry.kind != kind {
             problems.push(format!(
                 "`{}`: registry says kind {}, the executor declares a {}",
                 decl.key, entry.kind, decl.kind
             ));
         }
-        if entry.producer != service && entry.producer != ANY_PRODUCER {
+        if produced_here && entry.producer != service && entry.producer != ANY_PRODUCER {
             problems.push(format!(
                 "`{}`: registry names producer `{}`, not `{service}`",
                 decl.key, entry.producer
@@ -438,6 +462,26 @@ mod tests {
         let value = edit_entry(KEY_STATE, |e| e["producer"] = "simulator".into());
         let p = problems(check_json(&value));
         assert!(p[0].contains("producer `simulator`"), "{p:?}");
+    }
+
+    #[test]
+    fn the_clock_subscription_needs_a_sim_clock_publisher_of_any_producer() {
+        // The real registry names the simulator as producer: accepted (accepts_the_real_registry).
+        let value = edit_entry(KEY_SIM_CLOCK, |e| {
+            e["message"] = "ltodo_msgs.StepReply".into()
+        });
+        let p = problems(check_json(&value));
+        assert!(
+            p.len() == 1 && p[0].contains("ltodo_msgs.StepReply"),
+            "{p:?}"
+        );
+        let value = edit_entry(KEY_SIM_CLOCK, |e| e["kind"] = "queryable".into());
+        let p = problems(check_json(&value));
+        assert!(
+            p.iter()
+                .any(|l| l.contains("kind queryable") && l.contains("subscriber")),
+            "{p:?}"
+        );
     }
 
     #[test]

@@ -27,10 +27,25 @@
 //!   with them (indices and `time_from_start` continue, `last = true` on the final one). This is
 //!   the only planning and allocation on the thread, once per cancel; it takes well under a
 //!   period (the time is reported).
+//!
+//! [`stream_lockstep`] is the pace for a simulator in lockstep, where nothing real moves and
+//! waiting on the wall clock only wastes time (or, for a simulator slower than real time, builds
+//! a backlog in front of it). There are no deadlines: a setpoint goes out as soon as the
+//! simulator has room for it, with flow control from its clock ([`TakenClock`], fed by
+//! `ltodo/sim/clock`): setpoint `k` is published once the simulator reports more than
+//! `k - window` setpoints of the command taken, so at most [`LockstepParams::window`] are ever
+//! on their way. The stream ends only when the simulator has taken every published setpoint, so
+//! the `MotionResult` that follows means "done in the simulated world", and no backlog is left
+//! for the next motion. When the simulator takes nothing for [`LockstepParams::stall_timeout`]
+//! the motion fails with `ERROR_CODE_TIMEOUT` and a message saying so. Cancel and e-stop work as
+//! above, checked while waiting for room too; after an e-stop nothing more is published, but the
+//! simulator still takes the (at most `window`) setpoints already on their way. Indices, times and
+//! gripper commands are exactly those of the real-time pace; `stamp_ns` is the nominal schedule
+//! (`start + index * period`), not a publication time.
 
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Condvar, Mutex, MutexGuard};
 use std::thread::Thread;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -145,6 +160,86 @@ pub struct StreamReport {
     /// Setpoints the helper thread published because it was at their deadline first
     /// ([`stream_paired`]; 0 for [`stream`]).
     pub helper_published: u32,
+    /// Time spent waiting for the simulator to take setpoints ([`stream_lockstep`]; zero for the
+    /// real-time pace): how much of the motion's wall time the simulator set.
+    pub lockstep_wait: Duration,
+}
+
+/// Flow control of [`stream_lockstep`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LockstepParams {
+    /// Most setpoints published ahead of what the simulator reports taken. Enough to cover the
+    /// round trip of a setpoint and its clock report (so the simulator never waits for the
+    /// executor), small enough that an e-stop leaves little on its way.
+    pub window: u32,
+    /// How long the simulator may take no setpoint before the motion fails.
+    pub stall_timeout: Duration,
+}
+
+/// Default of [`LockstepParams::window`]: 16 setpoints, 64 ms of motion at 4 ms. The simulator
+/// takes one in a few milliseconds and the round trip through the router is well under one,
+/// so a handful would do; 16 leaves room for a Python thread that is descheduled now and then.
+pub const DEFAULT_LOCKSTEP_WINDOW: u32 = 16;
+
+/// Default of [`LockstepParams::stall_timeout`]: generous, because the simulator's world lock is
+/// also taken by captures and ground-truth queries, which can hold it for a good fraction of a
+/// second; a simulator that is gone or not in lockstep takes nothing at all, which this still
+/// reports within seconds.
+pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(10);
+
+impl Default for LockstepParams {
+    fn default() -> Self {
+        Self {
+            window: DEFAULT_LOCKSTEP_WINDOW,
+            stall_timeout: DEFAULT_STALL_TIMEOUT,
+        }
+    }
+}
+
+/// What the simulator reports it has taken, for [`stream_lockstep`]: the node feeds it from
+/// `ltodo/sim/clock`, tests from a fake simulator.
+pub trait TakenClock: Sync {
+    /// The latest report: the command of the last setpoint taken (`SimClock.last_command_id`)
+    /// and how many setpoints of that command were taken (`SimClock.setpoints_taken`).
+    fn report(&self) -> (u64, u32);
+    /// Waits at most `timeout` for a report other than `seen` and returns the latest (which is
+    /// `seen` on a timeout). Comparing with what the caller saw, rather than waiting for the
+    /// next notification, means a report that lands between two calls is never slept through.
+    fn wait_change(&self, seen: (u64, u32), timeout: Duration) -> (u64, u32);
+}
+
+/// The latest `SimClock` report behind a lock, with a condition variable so the streaming thread
+/// wakes as soon as a report arrives (rather than polling, which would add up to a poll period
+/// per window of setpoints). Writers are the clock subscriber's callback; the lock is held only
+/// to copy two integers.
+#[derive(Debug, Default)]
+pub struct SimClockReport {
+    latest: Mutex<(u64, u32)>,
+    changed: Condvar,
+}
+
+impl SimClockReport {
+    /// Records a report and wakes the streaming thread.
+    pub fn update(&self, last_command_id: u64, setpoints_taken: u32) {
+        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) =
+            (last_command_id, setpoints_taken);
+        self.changed.notify_all();
+    }
+}
+
+impl TakenClock for SimClockReport {
+    fn report(&self) -> (u64, u32) {
+        *self.latest.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn wait_change(&self, seen: (u64, u32), timeout: Duration) -> (u64, u32) {
+        let guard = self.latest.lock().unwrap_or_else(|p| p.into_inner());
+        let (guard, _) = self
+            .changed
+            .wait_timeout_while(guard, timeout, |latest| *latest == seen)
+            .unwrap_or_else(|p| p.into_inner());
+        *guard
+    }
 }
 
 /// Timing and identity parameters of one stream.
@@ -321,7 +416,113 @@ pub fn stream<S: SetpointSink>(
     interrupt: &Interrupt,
     params: &StreamParams,
 ) -> StreamReport {
-    run(motion, sink, interrupt, params, None)
+    run(motion, sink, interrupt, params, Pacer::Alone)
+}
+
+/// Streams `motion` as fast as the simulator takes it (see the module docs): flow control from
+/// `clock`, no deadlines, no spinning, and it returns only once the simulator has taken every
+/// published setpoint (or on an e-stop, a shutdown or a stall). A cancel plans the same stop as
+/// [`stream`]. Blocks for the duration of the motion.
+pub fn stream_lockstep<S: SetpointSink>(
+    motion: &Motion,
+    sink: &S,
+    interrupt: &Interrupt,
+    params: &StreamParams,
+    clock: &dyn TakenClock,
+    lockstep: &LockstepParams,
+) -> StreamReport {
+    let flow = Flow {
+        clock,
+        params: *lockstep,
+        command_id: motion.command_id,
+        taken: 0,
+        progress_at: Instant::now(),
+        waited: Duration::ZERO,
+    };
+    run(motion, sink, interrupt, params, Pacer::Lockstep(flow))
+}
+
+/// How [`run`] decides when a setpoint goes out.
+enum Pacer<'a, P> {
+    /// At its deadline, by the calling thread ([`stream`]).
+    Alone,
+    /// At its deadline, by the calling thread or the helper ([`stream_paired`]).
+    Paired(&'a Shared<P>, &'a Thread),
+    /// When the simulator has room for it ([`stream_lockstep`]).
+    Lockstep(Flow<'a>),
+}
+
+/// The lockstep pace's view of the simulator: what it has taken and since when nothing.
+struct Flow<'a> {
+    clock: &'a dyn TakenClock,
+    params: LockstepParams,
+    command_id: u64,
+    /// Most setpoints of this command the simulator has reported taken.
+    taken: u32,
+    /// When `taken` last grew (the stream's start before the first report).
+    progress_at: Instant,
+    /// Total time spent waiting for the simulator.
+    waited: Duration,
+}
+
+/// How a wait for the simulator ended.
+enum Room {
+    /// It has taken enough.
+    Ready,
+    /// An e-stop or a shutdown came first.
+    Interrupted,
+    /// It took nothing for the stall timeout.
+    Stalled,
+}
+
+impl Flow<'_> {
+    /// Takes in a report: only this command's counts count, and only growth is progress (a
+    /// report of another command is the previous motion's tail, or someone else's).
+    fn note(&mut self, (command_id, taken): (u64, u32)) {
+        if command_id == self.command_id && taken > self.taken {
+            self.taken = taken;
+            self.progress_at = Instant::now();
+        }
+    }
+
+    /// Waits until the simulator has taken at least `need` setpoints of the command.
+    fn wait_taken(&mut self, need: u32, interrupt: &Interrupt) -> Room {
+        let began = Instant::now();
+        let mut seen = self.clock.report();
+        self.note(seen);
+        let room = loop {
+            if interrupt.hard() {
+                break Room::Interrupted;
+            }
+            if self.taken >= need {
+                break Room::Ready;
+            }
+            let quiet = self.progress_at.elapsed();
+            if quiet >= self.params.stall_timeout {
+                break Room::Stalled;
+            }
+            // Short waits, so an e-stop is seen within about a millisecond here too.
+            seen = self
+                .clock
+                .wait_change(seen, MAX_SLEEP.min(self.params.stall_timeout - quiet));
+            self.note(seen);
+        };
+        self.waited += began.elapsed();
+        room
+    }
+
+    fn stalled(&self, published: u32) -> Outcome {
+        Outcome::Aborted {
+            code: ErrorCode::Timeout,
+            message: format!(
+                "lockstep: the simulator took no setpoint of command {} for {:.1} s (taken {} of \
+                 {published} published); is a simulator in lockstep mode on the bus?",
+                self.command_id,
+                self.params.stall_timeout.as_secs_f64(),
+                self.taken,
+            ),
+        }
+    }
 }
 
 /// [`stream`] with a helper thread on another CPU that publishes a setpoint when it reaches the
@@ -382,7 +583,7 @@ where
             sink,
             interrupt,
             params,
-            Some((&shared, helper.thread())),
+            Pacer::Paired(&shared, helper.thread()),
         );
         shared.done.store(true, Ordering::Release);
         helper.thread().unpark();
@@ -500,7 +701,7 @@ fn run<S: SetpointSink>(
     sink: &S,
     interrupt: &Interrupt,
     params: &StreamParams,
-    helper: Option<(&Shared<S::Payload>, &Thread)>,
+    mut pacer: Pacer<'_, S::Payload>,
 ) -> StreamReport {
     let out = Out {
         sink,
@@ -530,7 +731,10 @@ fn run<S: SetpointSink>(
         &motion.gripper,
     );
     let now = Instant::now();
-    if now > start {
+    if matches!(pacer, Pacer::Lockstep(_)) {
+        // No deadlines in lockstep; `start` only anchors the nominal stamps.
+        start = now;
+    } else if now > start {
         tracing::warn!(
             command_id = id,
             overrun_us = (now - start).as_micros() as u64,
@@ -557,7 +761,7 @@ fn run<S: SetpointSink>(
     };
 
     // The loop only waits, publishes and does arithmetic; a cancel's stop is the exception.
-    let outcome = loop {
+    let mut outcome = loop {
         let Some(payload) = payloads.next() else {
             break if stop_plan.is_some() {
                 Outcome::Cancelled
@@ -583,11 +787,24 @@ fn run<S: SetpointSink>(
             stamp_ns: stamp0_ns + u64::from(index) * period.as_nanos() as u64,
             payload,
         };
-        let published = match helper {
-            None => {
+        let published = match &mut pacer {
+            Pacer::Alone => {
                 wait_until(deadline, params.spin_margin, interrupt).inspect(|_| out.publish(item))
             }
-            Some((shared, thread)) => publish_paired(&out, shared, thread, item, params, interrupt),
+            Pacer::Paired(shared, thread) => {
+                publish_paired(&out, shared, thread, item, params, interrupt)
+            }
+            // Setpoint `index` may go once more than `index - window` are taken.
+            Pacer::Lockstep(flow) => match flow
+                .wait_taken((index + 1).saturating_sub(flow.params.window), interrupt)
+            {
+                Room::Ready => {
+                    out.publish(item);
+                    Some(Duration::ZERO)
+                }
+                Room::Interrupted => None,
+                Room::Stalled => break flow.stalled(index),
+            },
         };
         let Some(lateness) = published else {
             break hard_outcome(interrupt);
@@ -647,6 +864,19 @@ fn run<S: SetpointSink>(
         next_event = motion.gripper.len();
     }
 
+    // Lockstep: done when the simulator has taken everything (so the result means done there).
+    let mut lockstep_wait = Duration::ZERO;
+    if let Pacer::Lockstep(flow) = &mut pacer {
+        if matches!(outcome, Outcome::Succeeded | Outcome::Cancelled) {
+            match flow.wait_taken(index, interrupt) {
+                Room::Ready => {}
+                Room::Interrupted => outcome = hard_outcome(interrupt),
+                Room::Stalled => outcome = flow.stalled(index),
+            }
+        }
+        lockstep_wait = flow.waited;
+    }
+
     let (duration, final_position) = match sent {
         None => (0.0, motion.start.position.clone()),
         Some(sent) => {
@@ -673,5 +903,6 @@ fn run<S: SetpointSink>(
         stop_planning,
         grippers_sent: next_event.min(motion.gripper.len()),
         helper_published: 0,
+        lockstep_wait,
     }
 }

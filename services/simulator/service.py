@@ -15,11 +15,18 @@ is deterministic whatever the machine's speed; otherwise a thread runs physics a
 pybullet is not thread-safe and the bus runs each declaration's handler on its own thread: every
 handler holds the one world lock.
 
-The executor streams setpoints at wall-clock pace whatever the simulator's speed, so on a busy
-machine the simulator can run behind it: the executor's ``MotionResult`` may arrive while setpoints
-are still queued here. The clock says which setpoints have been taken (``last_command_id``,
-``setpoints_taken``), and a step request can wait for a motion's last one (``after_command_id``,
-``after_setpoints``), so a capture or a measurement after a motion sees the motion done.
+At its real-time pace the executor streams setpoints at wall-clock pace whatever the simulator's
+speed, so on a busy machine the simulator can run behind it: the executor's ``MotionResult`` may
+arrive while setpoints are still queued here. The clock says which setpoints have been taken
+(``last_command_id``, ``setpoints_taken``), and a step request can wait for a motion's last one
+(``after_command_id``, ``after_setpoints``), so a capture or a measurement after a motion sees the
+motion done.
+
+At its lockstep pace (``executor-rs run --pace lockstep``) the executor instead streams as fast as
+this service takes setpoints, keeping a small window ahead of what the clock reports taken; so a
+clock is published after *every* setpoint taken (applied or refused), with the count already
+including it, and the count of a command restarts at its setpoint 0 (a command id used again
+must not look half-taken).
 """
 
 from __future__ import annotations
@@ -371,15 +378,23 @@ class Simulator(Service):
                 self.world.set_joint_targets(left, right)
             except ValueError as exc:
                 log.warning("setpoint %d of command %d ignored: %s", msg.index, msg.command_id, exc)
+                self._count_taken(msg.command_id, msg.index)
+                self.clock_pub.put(self._clock())  # the executor's flow control counts it too
             else:
+                # Counted before the step, so the clock published after it includes this setpoint.
+                self._count_taken(msg.command_id, msg.index)
                 if self.cfg.lockstep:
                     self._advance(self.substeps)
-            finally:
-                self._count_taken(msg.command_id)
+                else:
+                    self.clock_pub.put(self._clock())
 
-    def _count_taken(self, command_id: int) -> None:
-        """One more setpoint of ``command_id`` taken (lock held); wakes step requests waiting on it."""
-        self._taken[command_id] = self._taken.pop(command_id, 0) + 1
+    def _count_taken(self, command_id: int, index: int) -> None:
+        """One more setpoint of ``command_id`` taken (lock held); wakes step requests waiting on it.
+
+        Setpoint 0 starts the count afresh: a command id used again is a new stream."""
+        before = 0 if index == 0 else self._taken.pop(command_id, 0)
+        self._taken.pop(command_id, None)
+        self._taken[command_id] = before + 1
         while len(self._taken) > KEPT_COMMANDS:
             self._taken.popitem(last=False)
         self._last_command = command_id

@@ -207,6 +207,26 @@ def test_step_after_a_motion_times_out_without_stepping(sim):
     assert q(bus, "ltodo/sim/step", sim_pb2.StepRequest(), sim_pb2.StepReply).clock.step == before
 
 
+def test_a_clock_follows_every_setpoint_taken_and_counts_it(sim):
+    """The executor's lockstep pace keeps a window ahead of these counts: each setpoint taken,
+    applied or refused, is followed by a clock that already counts it, and setpoint 0 restarts the
+    count (a command id used again is a new stream)."""
+    service, bus, _ = sim
+    clocks: list[sim_pb2.SimClock] = []
+    bus.subscribe("ltodo/sim/clock", sim_pb2.SimClock, lambda m, _k: clocks.append(m))
+    pub = bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint)
+    stream = _setpoints(service, 23, 5)
+    del stream[3].left_position.values[1:]  # a refused setpoint is taken (and counted) too
+    for sp in stream:
+        pub.put(sp)
+    mine = [(c.last_command_id, c.setpoints_taken) for c in clocks if c.last_command_id == 23]
+    assert mine == [(23, k) for k in range(1, 6)]
+    clocks.clear()
+    for sp in _setpoints(service, 23, 2):  # the same id again, from setpoint 0
+        pub.put(sp)
+    assert [c.setpoints_taken for c in clocks] == [1, 2]
+
+
 @pytest.mark.parametrize(
     ("wait", "code"),
     [
