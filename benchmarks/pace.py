@@ -36,7 +36,9 @@ def _grasp(arm: int, p: np.ndarray) -> motion_pb2.GraspTarget:
     z = max(float(p[2]), 0.008)
     return motion_pb2.GraspTarget(
         arm=arm,
-        pose=common_pb2.Pose(position=common_pb2.Vector3(x=float(p[0]), y=float(p[1]), z=z), orientation=TOP_DOWN),
+        pose=common_pb2.Pose(
+            position=common_pb2.Vector3(x=float(p[0]), y=float(p[1]), z=z), orientation=TOP_DOWN
+        ),
     )
 
 
@@ -93,9 +95,8 @@ def run_pace(pace: str, trials: int, port: int) -> list[dict]:
             client = ExecutorClient(bus)
             out = []
             for trial in range(trials):
-                (loaded,) = bus.query(
-                    "ltodo/sim/scenario", sim_pb2.ScenarioRequest(name="overhand", seed=0), sim_pb2.ScenarioReply
-                )
+                scene = sim_pb2.ScenarioRequest(name="overhand", seed=0)
+                (loaded,) = bus.query("ltodo/sim/scenario", scene, sim_pb2.ScenarioReply)
                 if loaded.error.code:
                     raise RuntimeError(loaded.error.message)
                 for name, command in (

@@ -5,7 +5,7 @@ ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo d
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
-ltodo bench NAME         benchmark roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots -> BENCHMARKS.md
+ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology --input FILE.json [--json]   crossings, cancellation, knots, exact knot type
 ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from services import launcher
 from tests.conftest import REPO
 
@@ -112,3 +114,26 @@ def test_unknown_task_fails_clearly(tmp_path, executor_bin):
     out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--task", "untangle")
     assert out.returncode == 1
     assert "not available yet" in out.stderr
+
+
+def test_the_executor_paces_in_lockstep_with_a_lockstep_simulator_and_in_real_time_otherwise():
+    sim = ("simulator", "policy")
+    assert launcher.executor_pace("auto", sim, env={}) == "lockstep"  # the simulator's default
+    assert launcher.executor_pace("auto", sim, env={"LTODO_LOCKSTEP": "0"}) == "realtime"
+    assert launcher.executor_pace("auto", ("policy",), env={}) == "realtime"  # a robot
+    assert launcher.executor_pace("auto", sim, env={"LTODO_PACE": "realtime"}) is None  # it reads it
+    assert launcher.executor_pace("realtime", sim, env={}) == "realtime"
+    assert launcher.executor_pace("lockstep", ("policy",), env={}) == "lockstep"
+    with pytest.raises(launcher.LaunchError, match="unknown pace"):
+        launcher.executor_pace("fast", sim, env={})
+
+
+def test_the_stack_starts_the_executor_with_the_pace_it_chose(tmp_path, executor_bin, monkeypatch):
+    monkeypatch.delenv("LTODO_PACE", raising=False)
+    monkeypatch.delenv("LTODO_LOCKSTEP", raising=False)
+    monkeypatch.delenv("LTODO_CONFIG", raising=False)
+    (executor,) = [c for c in launcher.Stack(run_dir=tmp_path).plan() if c.name == "executor-1"]
+    assert executor.argv[-2:] == ["--pace", "lockstep"]
+    robot = launcher.Stack(run_dir=tmp_path, services=("policy",))
+    (executor,) = [c for c in robot.plan() if c.name == "executor-1"]
+    assert executor.argv[-2:] == ["--pace", "realtime"]
