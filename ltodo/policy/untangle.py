@@ -62,6 +62,8 @@ class UntangleParameters:
         workspace_centre: (x, y) the exposure move drags towards.
         working_end_radius: pixels within which a detected endpoint is the working end again.
         retrace_back: trace points between the two grasps of a partial dilation.
+        into_reach_pull: how far a point next to an unreachable tangle is dragged towards the
+            workspace centre, at most (both arms reach the centre; the sides only one each).
         min_grasp_separation: least distance between the two grasps of a dilation (the YuMi's
             gripper bases are 6 x 5 cm: two hands closer than about 9 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
@@ -75,10 +77,11 @@ class UntangleParameters:
     partial_distance: float = 0.05
     perturb_half_width: float = 0.05
     exposure_pull: float = 0.10
-    workspace_centre: tuple[float, float] = (0.42, 0.0)
+    workspace_centre: tuple[float, float] = (0.40, 0.0)
     working_end_radius: float = 60.0
     retrace_back: int = 12
     min_grasp_separation: float = 0.09
+    into_reach_pull: float = 0.25
     max_refusals: int = 24
     verify: bool = True
     separation_lift: float = 0.15
@@ -534,7 +537,8 @@ class Untangle(Policy):
             g = planner.pose(path, i)
             for alt in list(alternatives(g))[::2]:  # each arm once, as planned
                 tried += 1
-                action = ExposureMove(alt, self._towards_centre(alt.position, self.params.exposure_pull))
+                # drag the point (next to the tangle) to the workspace centre, where both arms reach
+                action = ExposureMove(alt, self._towards_centre(alt.position, self.params.into_reach_pull))
                 outcome = self.ports.robot.run(action)
                 if outcome.status == "refused":
                     continue

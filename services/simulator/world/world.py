@@ -63,6 +63,10 @@ class PhysicsParams:
     # less turns the limit off.
     stretch_limit: float = 0.008
     stretch_check_every: int = 5
+    # The same for the force that presses strands together: contacts are soft (penetration grows
+    # with contact force), so a held cable whose strands overlap by more than ``press_limit`` m is
+    # being pulled hard through itself; the grasps let go. 0 or less turns it off.
+    press_limit: float = 0.004
 
 
 @dataclass
@@ -247,10 +251,18 @@ class World:
                         self._tcp_prev[arm] = self.robot.tcp_pose(arm)[0]
 
     def _limit_tension(self) -> None:
-        """Let go of every grasp on a held cable stretched past the limit (see PhysicsParams)."""
+        """Let go of every grasp on a held cable stretched or pressed past the limits (see
+        PhysicsParams)."""
+        pressed: set[int] = set()
+        if self.physics.press_limit > 0:
+            owner = {b: ci for ci, c in enumerate(self.cables) for b in c.bodies}
+            for cp in self.p.getContactPoints(**self._pc):
+                if cp[1] in owner and cp[2] in owner and -float(cp[8]) > self.physics.press_limit:
+                    pressed.update((owner[cp[1]], owner[cp[2]]))
         for ci in sorted({g.cable for g in self.grasps.values()}):
             a, b = self.cables[ci].joint_points(self.client)
-            if len(a) and float(np.linalg.norm(a - b, axis=1).max()) > self.physics.stretch_limit:
+            stretched = len(a) and float(np.linalg.norm(a - b, axis=1).max()) > self.physics.stretch_limit
+            if stretched or ci in pressed:
                 holders = [name for name, g in self.grasps.items() if g.cable == ci]
                 for name in holders:
                     self.release(name)
