@@ -15,7 +15,7 @@ from services.runtime.bus import ZenohBus
 pytestmark = pytest.mark.slow
 
 # A loose overhand knot the policy undoes (scenario seeds below 1000 are the tuning seeds).
-SCENE = ("overhand", 0)
+SCENE = ("overhand", 1)
 
 
 @pytest.fixture(scope="module")

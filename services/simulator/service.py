@@ -38,6 +38,8 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 
+import numpy as np
+
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, sim_pb2
 from services.runtime.config import RuntimeConfig, setting
 from services.runtime.node import Service, ServiceContext
@@ -454,7 +456,8 @@ class Simulator(Service):
             radius = w.cables[g.cable].params.radius
             self.health.health.grasps_made += 1
         except GraspError as exc:
-            log.info("%s gripper closed on nothing: %s", arm, exc)
+            lag = float(np.abs(w.robot.state(arm).position - w.robot.targets[arm]).max())
+            log.info("%s gripper closed on nothing: %s (arm %.3f rad from its setpoint)", arm, exc, lag)
             self.health.health.grasps_missed += 1
             radius = 0.0
         w.robot.set_fingers(arm, radius if kind == "pinch" else radius + 0.003)
