@@ -110,17 +110,21 @@ def test_down_without_a_stack_says_so(tmp_path):
 
 def test_episode_main_job_runs_on_a_fresh_stack(tmp_path, executor_bin):
     port = launcher.free_port()
-    out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--moves", "2", *READY)
+    out = _ltodo(
+        "episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--task", "motion-check",
+        "--max-actions", "2", *READY,
+    )  # fmt: skip
     assert out.returncode == 0, out.stderr + out.stdout
-    assert "outcome: SUCCEEDED after 4 actions" in out.stdout
+    assert "policy: SUCCEEDED (done) after 4 actions" in out.stdout
     assert not launcher.port_open(port)
 
 
 def test_unknown_task_fails_clearly(tmp_path, executor_bin):
     port = launcher.free_port()
-    out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--task", "untangle")
-    assert out.returncode == 1
-    assert "not available yet" in out.stderr
+    out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--task", "juggle")
+    assert out.returncode == 2
+    assert "unknown task 'juggle'; available: motion-check, untangle" in out.stderr
+    assert not launcher.port_open(port)  # refused before any stack was started
 
 
 def test_the_executor_paces_in_lockstep_with_a_lockstep_simulator_and_in_real_time_otherwise():

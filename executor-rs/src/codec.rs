@@ -110,6 +110,7 @@ message_table!(
     // policy.proto
     EpisodeRequest,
     EpisodeStatus,
+    PolicyDecision,
     // recorder.proto
     RecordingStatus,
     // sim.proto
@@ -123,6 +124,7 @@ message_table!(
     GroundTruth,
     GroundTruthRequest,
     GroundTruthReply,
+    SceneHealth,
     // topology.proto
     Crossing,
     KnotRange,
