@@ -20,12 +20,16 @@ where the reference is weak:
 - it stops for a reason (:class:`~ltodo.perception.trace.Termination`) and reports a per-step
   confidence: the score margin between the chosen step and the best clearly different one.
 
-Example::
+Example, from one end of a procedural cable:
 
-    from ltodo.perception.analytic import AnalyticTracer
-    from ltodo.perception.mask import cable_mask
-    result = AnalyticTracer().trace_mask(cable_mask(rgb), start=(120.0, 340.0))
-    result.path, result.termination, result.confidence
+>>> from ltodo.perception.analytic import AnalyticTracer
+>>> from ltodo.perception.mask import cable_mask
+>>> from ltodo.perception.synth import SynthParams, render
+>>> sample = render(7, SynthParams(width=516, height=386))
+>>> x, y = sample.cables[0].pixels[0]
+>>> result = AnalyticTracer().trace_mask(cable_mask(sample.rgb), start=(float(x), float(y)))
+>>> result.path.shape[1], result.termination.name, len(result.confidence) == len(result.path)
+(2, 'ENDPOINT', True)
 """
 
 from __future__ import annotations

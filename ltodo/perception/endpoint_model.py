@@ -19,11 +19,16 @@ channel permutation, gain, offset and noise, and Gaussian labels rendered after 
 label never lands half a cell off).
 Procedural renders get their plugs drawn here (:func:`add_plugs`), so which end is plugged is known.
 
-Example::
+Example, with the shipped weights:
 
-    from ltodo.perception.endpoint_model import EndpointDetector
-    det = EndpointDetector.load("models/endpoints/endpoints.pt")
-    points, scores = det.detect(rgb)        # (K, 2) x, y full-resolution pixels, (K,) in 0..1
+>>> from ltodo.perception.endpoint_model import EndpointDetector
+>>> from ltodo.perception.pipeline import DEFAULT_ENDPOINT_WEIGHTS
+>>> from ltodo.perception.synth import SynthParams, render
+>>> rgb = render(7, SynthParams(width=516, height=386)).rgb
+>>> det = EndpointDetector.load(DEFAULT_ENDPOINT_WEIGHTS)  # models/endpoints/endpoints.pt
+>>> points, scores = det.detect(rgb)  # (K, 2) x, y full-resolution pixels, (K,) in 0..1
+>>> points.shape[1], bool(((scores >= 0) & (scores <= 1)).all())
+(2, True)
 """
 
 from __future__ import annotations

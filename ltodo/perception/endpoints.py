@@ -6,11 +6,15 @@ by one, and a short one. Candidates with a single short arc are kept, shifted to
 cable and thinned by non-maximum suppression. Ends within ``edge_margin`` of the image border are
 dropped (the cable continues outside the image).
 
-Example::
+Example:
 
-    from ltodo.perception.endpoints import detect_endpoints
-    from ltodo.perception.mask import cable_mask
-    ends = detect_endpoints(cable_mask(rgb))   # (K, 2) x, y, best first
+>>> from ltodo.perception.endpoints import detect_endpoints
+>>> from ltodo.perception.mask import cable_mask
+>>> from ltodo.perception.synth import SynthParams, render
+>>> rgb = render(7, SynthParams(width=516, height=386)).rgb
+>>> ends = detect_endpoints(cable_mask(rgb))   # (K, 2) x, y, best first
+>>> ends.ndim, ends.shape[1], len(ends) >= 2
+(2, 2, True)
 """
 
 from __future__ import annotations

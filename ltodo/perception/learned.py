@@ -41,11 +41,17 @@ STEP_LIMIT. The appendix's failure modes, and what each step does about them:
 
 The first points come from the analytic tracer (``init_steps`` steps), which fixes the direction.
 
-Example::
+Example, with the shipped weights, from one end of a procedural cable to the other:
 
-    from ltodo.perception.learned import LearnedTracer
-    tracer = LearnedTracer.load("models/tracer/tracer.pt")
-    result = tracer.trace(rgb, start=(120.0, 340.0))
+>>> from ltodo.perception.learned import LearnedTracer
+>>> from ltodo.perception.pipeline import DEFAULT_WEIGHTS
+>>> from ltodo.perception.synth import SynthParams, render
+>>> sample = render(7, SynthParams(width=516, height=386))
+>>> tracer = LearnedTracer.load(DEFAULT_WEIGHTS)  # models/tracer/tracer.pt
+>>> x, y = sample.cables[0].pixels[0]
+>>> result = tracer.trace(sample.rgb, start=(float(x), float(y)))
+>>> result.termination.name, bool(np.linalg.norm(result.path[-1] - sample.cables[0].pixels[-1]) < 10)
+('ENDPOINT', True)
 """
 
 from __future__ import annotations

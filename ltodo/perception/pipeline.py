@@ -6,11 +6,14 @@ chooses. The learned detector's free ends are the starts; its plugged ends are p
 with them, as places where a trace may stop. With given starts the analytic endpoints are the
 stopping points, as they always were.
 
-Example::
+Example:
 
-    from ltodo.perception.pipeline import trace_image
-    out = trace_image(rgb, tracer="analytic")
-    [t.termination for t in out.traces], out.endpoints
+>>> from ltodo.perception.pipeline import trace_image
+>>> from ltodo.perception.synth import SynthParams, render
+>>> rgb = render(7, SynthParams(width=516, height=386)).rgb
+>>> out = trace_image(rgb, tracer="analytic")  # from the detected endpoints
+>>> len(out.traces) > 0, out.endpoints.shape[1]
+(True, 2)
 """
 
 from __future__ import annotations

@@ -7,12 +7,15 @@ z-buffered by that height plus the tube profile, so over/under at crossings is e
 are textured, lit unevenly, and the image is blurred and noised. Distractors (blobs, plugs at
 cable ends) are drawn too.
 
-Example::
+Example (run by the test command, as every docstring example is):
 
-    from ltodo.perception.synth import SynthParams, render
-    sample = render(7, SynthParams(width=516, height=386))
-    sample.rgb.shape            # (386, 516, 3) uint8
-    sample.cables[0].pixels     # ordered centreline (N, 2), x right, y down, 2 px apart
+>>> from ltodo.perception.synth import SynthParams, render
+>>> sample = render(7, SynthParams(width=516, height=386))
+>>> sample.rgb.shape, sample.rgb.dtype.name
+((386, 516, 3), 'uint8')
+>>> line = sample.cables[0].pixels  # ordered centreline (N, 2), x right, y down, 2 px apart
+>>> line.shape[1], round(float(np.median(np.linalg.norm(np.diff(line, axis=0), axis=1))), 6)
+(2, 2.0)
 """
 
 from __future__ import annotations

@@ -10,11 +10,17 @@ near a cable end). 40 % are taken
 where the cable passes close to other cable (crossings, parallel runs), the hard cases. Crops are
 randomly mirrored across the heading; grey level, contrast and noise are jittered.
 
-Example::
+Example, a few steps on one procedural image (``ltodo train tracer`` runs thousands):
 
-    from ltodo.perception.train import TrainImage, TrainSettings, train
-    images = [TrainImage(rgb, [centreline_xy, ...]), ...]
-    train(images, "models/tracer", TrainSettings(steps=3000, seed=0))
+>>> import tempfile
+>>> from ltodo.perception.synth import SynthParams, render
+>>> from ltodo.perception.train import TrainImage, TrainSettings, train
+>>> sample = render(7, SynthParams(width=516, height=386))
+>>> images = [TrainImage(sample.rgb, [c.pixels for c in sample.cables])]
+>>> with tempfile.TemporaryDirectory() as out:
+...     metrics = train(images, out, TrainSettings(steps=3, batch=4, seed=0))
+>>> metrics["steps"], metrics["images"]
+(3, 1)
 """
 
 from __future__ import annotations

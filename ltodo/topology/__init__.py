@@ -1,11 +1,15 @@
 """Exact knot topology of cables: diagrams from geometry, simplification, invariants, knot names.
 
-The pipeline for one traced cable (points ``(N, 3)``, z up)::
+The pipeline for one traced cable (points ``(N, 3)``, z up), here a trefoil:
 
-    from ltodo.topology import close_above, identify, is_knotted
-    diagram = close_above(points)      # cable closed by an arc above everything (appendix 7.3.1)
-    is_knotted(diagram)                # False only for the unknot
-    identify(diagram).name             # "0_1", "3_1", "3_1#4_1", ... or None
+>>> from ltodo.topology import close_above, identify, is_knotted
+>>> from ltodo.topology.curves import torus_knot
+>>> points = torus_knot(2, 3)
+>>> diagram = close_above(points)  # cable closed by an arc above everything (appendix 7.3.1)
+>>> is_knotted(diagram)            # False only for the unknot
+True
+>>> identify(diagram).name         # "0_1", "3_1", "3_1#4_1", ... or None
+'3_1'
 
 Modules: :mod:`~ltodo.topology.diagram` (crossings from polylines and crossing sequences),
 :mod:`~ltodo.topology.gauss` (signed Gauss codes, planarity, DT codes),
