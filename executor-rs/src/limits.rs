@@ -10,8 +10,22 @@
 //! (full speed after about 0.25 s plus jerk ramps) and jerk = 10 x the acceleration limit per
 //! second. Both arms share the same joint limits; the left arm's kinematics are mirrored, not its
 //! limits.
+//!
+//! Every number here comes from `assets/yumi/yumi_limits.json`, the one file the Python library,
+//! the URDF generator and the simulator read too: `build.rs` writes it out as constants, which
+//! this module turns into typed limits at compile time. Change a limit there, never here.
+//!
+//! ```
+//! use executor_rs::limits::{ARM_LIMITS, LEFT_HOME, ABB_JOINT_NUMBERS};
+//! // chain index 3 is ABB joint 3, limited to 80 degrees
+//! assert_eq!(ABB_JOINT_NUMBERS[3], 3);
+//! assert!((ARM_LIMITS[3].max_position.to_degrees() - 80.0).abs() < 1e-9);
+//! assert!(ARM_LIMITS.iter().zip(LEFT_HOME).all(|(l, q)| l.contains(q)));
+//! ```
 
 use std::f64::consts::PI;
+
+include!(concat!(env!("OUT_DIR"), "/yumi_limits.rs"));
 
 /// Number of joints of one YuMi arm.
 pub const ARM_DOFS: usize = 7;
@@ -21,17 +35,30 @@ pub const ARM_DOFS: usize = 7;
 /// holds its position in the same time-synchronised trajectory.
 pub const ROBOT_DOFS: usize = 2 * ARM_DOFS;
 
+// The source must describe one arm of this many joints; a mismatch fails the build here.
+const _: () = assert!(JOINTS_IN_SOURCE == ARM_DOFS);
+
 /// ABB joint number of each chain index (chain order 1, 2, 7, 3, 4, 5, 6), for error messages.
-pub const ABB_JOINT_NUMBERS: [u8; ARM_DOFS] = [1, 2, 7, 3, 4, 5, 6];
+pub const ABB_JOINT_NUMBERS: [u8; ARM_DOFS] = ABB_JOINTS_IN_SOURCE;
 
 /// Acceleration limit as a multiple of the velocity limit, in 1/s (our choice, not ABB data).
-pub const ACCELERATION_PER_VELOCITY: f64 = 4.0;
+pub const ACCELERATION_PER_VELOCITY: f64 = ACCELERATION_PER_VELOCITY_IN_SOURCE;
 
 /// Jerk limit as a multiple of the acceleration limit, in 1/s (our choice, not ABB data).
-pub const JERK_PER_ACCELERATION: f64 = 10.0;
+pub const JERK_PER_ACCELERATION: f64 = JERK_PER_ACCELERATION_IN_SOURCE;
 
 const fn deg(value: f64) -> f64 {
     value * PI / 180.0
+}
+
+const fn deg_all(values: [f64; ARM_DOFS]) -> [f64; ARM_DOFS] {
+    let mut out = [0.0; ARM_DOFS];
+    let mut i = 0;
+    while i < ARM_DOFS {
+        out[i] = deg(values[i]);
+        i += 1;
+    }
+    out
 }
 
 /// Limits of one joint. Positions in radians, velocity in rad/s, acceleration in rad/s^2, jerk in
@@ -69,26 +96,19 @@ impl JointLimits {
     }
 }
 
-/// Limits of one YuMi arm in chain order (ABB joints 1, 2, 7, 3, 4, 5, 6).
-///
-/// | chain index | ABB joint | position (deg) | max speed (deg/s) |
-/// |---|---|---|---|
-/// | 0 | 1 | -168.5 .. 168.5 | 180 |
-/// | 1 | 2 | -143.5 .. 43.5 | 180 |
-/// | 2 | 7 | -168.5 .. 168.5 | 180 |
-/// | 3 | 3 | -123.5 .. 80 | 180 |
-/// | 4 | 4 | -290 .. 290 | 400 |
-/// | 5 | 5 | -88 .. 138 | 400 |
-/// | 6 | 6 | -229 .. 229 | 400 |
-pub const ARM_LIMITS: [JointLimits; ARM_DOFS] = [
-    JointLimits::new(-168.5, 168.5, 180.0),
-    JointLimits::new(-143.5, 43.5, 180.0),
-    JointLimits::new(-168.5, 168.5, 180.0),
-    JointLimits::new(-123.5, 80.0, 180.0),
-    JointLimits::new(-290.0, 290.0, 400.0),
-    JointLimits::new(-88.0, 138.0, 400.0),
-    JointLimits::new(-229.0, 229.0, 400.0),
-];
+/// Limits of one YuMi arm in chain order (ABB joints 1, 2, 7, 3, 4, 5, 6), from the `joints`
+/// table of `assets/yumi/yumi_limits.json` (position range in degrees, maximum speed in deg/s;
+/// at the time of writing joint 1 is -168.5 .. 168.5 at 180, joint 4 -290 .. 290 at 400).
+pub const ARM_LIMITS: [JointLimits; ARM_DOFS] = {
+    let mut out = [JointLimits::new(0.0, 0.0, 0.0); ARM_DOFS];
+    let mut i = 0;
+    while i < ARM_DOFS {
+        let (lower, upper, speed) = LIMITS_DEG[i];
+        out[i] = JointLimits::new(lower, upper, speed);
+        i += 1;
+    }
+    out
+};
 
 /// Home configuration of the left arm, radians: ABB joints (1, 2, 7, 3, 4, 5, 6) =
 /// (0, -130, 135, 30, 0, 40, 0) degrees. This is the usual YuMi "ready" pose (for example
@@ -96,21 +116,12 @@ pub const ARM_LIMITS: [JointLimits; ARM_DOFS] = [
 /// `yumipy`, the interface the paper's lab drives its YuMi with): upper arm back and down, elbow
 /// out, the gripper in front of the body on its own side pointing forward and down, well inside
 /// every limit. With joint 7 at -135 degrees instead, the hands cross over the body.
-pub const LEFT_HOME: [f64; ARM_DOFS] =
-    [0.0, deg(-130.0), deg(135.0), deg(30.0), 0.0, deg(40.0), 0.0];
+pub const LEFT_HOME: [f64; ARM_DOFS] = deg_all(LEFT_HOME_DEG);
 
 /// Home configuration of the right arm, radians: the left home mirrored through the body's
 /// sagittal plane, which flips the signs of ABB joints 1 and 7 (chain indices 0 and 2):
 /// `R_HOME_STATE = [0, -130, 30, 0, 40, 0, -135]`.
-pub const RIGHT_HOME: [f64; ARM_DOFS] = [
-    0.0,
-    deg(-130.0),
-    deg(-135.0),
-    deg(30.0),
-    0.0,
-    deg(40.0),
-    0.0,
-];
+pub const RIGHT_HOME: [f64; ARM_DOFS] = deg_all(RIGHT_HOME_DEG);
 
 /// Both arms' home configuration as one 14-joint vector (left then right), radians.
 pub fn robot_home() -> [f64; ROBOT_DOFS] {
@@ -155,14 +166,59 @@ mod tests {
         }
     }
 
+    /// The source read at run time (not through build.rs), so a fault in the generated constants
+    /// shows here.
+    fn source() -> serde_json::Value {
+        serde_json::from_str(include_str!("../../assets/yumi/yumi_limits.json")).unwrap()
+    }
+
     #[test]
-    fn limits_match_the_published_table() {
-        assert!((ARM_LIMITS[0].max_position - 168.5f64.to_radians()).abs() < 1e-12);
-        assert!((ARM_LIMITS[1].min_position - (-143.5f64).to_radians()).abs() < 1e-12);
-        assert!((ARM_LIMITS[3].max_position - 80f64.to_radians()).abs() < 1e-12);
-        assert!((ARM_LIMITS[5].min_position - (-88f64).to_radians()).abs() < 1e-12);
-        assert!((ARM_LIMITS[3].max_velocity - PI).abs() < 1e-12);
-        assert!((ARM_LIMITS[4].max_velocity - 400f64.to_radians()).abs() < 1e-12);
+    fn limits_and_home_are_the_ones_in_the_source() {
+        let data = source();
+        for (i, j) in data["joints"].as_array().unwrap().iter().enumerate() {
+            let deg = |key: &str| j[key].as_f64().unwrap().to_radians();
+            assert_eq!(j["abb"].as_u64().unwrap(), u64::from(ABB_JOINT_NUMBERS[i]));
+            assert!((ARM_LIMITS[i].min_position - deg("lower_deg")).abs() < 1e-12);
+            assert!((ARM_LIMITS[i].max_position - deg("upper_deg")).abs() < 1e-12);
+            assert!((ARM_LIMITS[i].max_velocity - deg("max_speed_deg_s")).abs() < 1e-12);
+        }
+        for (arm, home) in [("left", LEFT_HOME), ("right", RIGHT_HOME)] {
+            let source: Vec<f64> = data["home_deg"][arm]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap().to_radians())
+                .collect();
+            assert_eq!(source.len(), ARM_DOFS);
+            for (q, s) in home.iter().zip(&source) {
+                assert!((q - s).abs() < 1e-12, "{arm} home");
+            }
+        }
+    }
+
+    /// The embedded URDF (written by assets/yumi/generate.py from the same source) carries the
+    /// same limits: a URDF not regenerated after a change fails here.
+    #[test]
+    fn the_urdf_carries_the_same_limits() {
+        let robot = urdf_rs::read_from_string(crate::kinematics::EMBEDDED_URDF).unwrap();
+        for side in ["l", "r"] {
+            for (i, abb) in ABB_JOINT_NUMBERS.iter().enumerate() {
+                let name = format!("yumi_joint_{abb}_{side}");
+                let joint = robot.joints.iter().find(|j| j.name == name).unwrap();
+                let l = &ARM_LIMITS[i];
+                // the URDF prints 6 significant digits
+                assert!((joint.limit.lower - l.min_position).abs() < 1e-5, "{name}");
+                assert!((joint.limit.upper - l.max_position).abs() < 1e-5, "{name}");
+                assert!(
+                    (joint.limit.velocity - l.max_velocity).abs() < 1e-5,
+                    "{name}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn limits_are_ordered() {
         for limit in ARM_LIMITS {
             assert!(limit.min_position < limit.max_position);
             assert!(limit.max_acceleration > limit.max_velocity);

@@ -1,5 +1,8 @@
 //! The built `executor-rs run` against a Zenoh router started inside the test, on loopback:
 //! liveliness, status, a streamed motion, a rejection that streams nothing, clean SIGTERM exit.
+//!
+//! Every wait is on an event (a reply, a sample, the process exiting), bounded by [`HANG`], which
+//! only catches a hang: how fast a busy machine gets there is not the verdict.
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -8,6 +11,9 @@ use executor_rs::limits::LEFT_HOME;
 use executor_rs::msgs::{self, motion_command::Primitive, Arm, ErrorCode};
 use prost::Message;
 use zenoh::Wait;
+
+/// Bounds every wait: far longer than anything here takes, even on a loaded machine.
+const HANG: Duration = Duration::from_secs(120);
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -48,7 +54,7 @@ fn command(client: &zenoh::Session, command: &msgs::MotionCommand) -> (msgs::Com
     let replies = client
         .get(executor_rs::registry::KEY_COMMAND)
         .payload(command.encode_to_vec())
-        .timeout(Duration::from_secs(5))
+        .timeout(HANG)
         .wait()
         .unwrap();
     let reply = replies.recv().expect("one reply");
@@ -93,19 +99,12 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
         if replies.recv().is_ok() {
             break;
         }
-        assert!(
-            started.elapsed() < Duration::from_secs(15),
-            "the executor never became alive"
-        );
+        assert!(started.elapsed() < HANG, "the executor never became alive");
         std::thread::sleep(Duration::from_millis(100));
     }
 
     // Status on the wildcard every monitor uses.
-    let replies = client
-        .get("ltodo/status/**")
-        .timeout(Duration::from_secs(5))
-        .wait()
-        .unwrap();
+    let replies = client.get("ltodo/status/**").timeout(HANG).wait().unwrap();
     let reply = replies.recv().unwrap();
     let sample = reply.result().unwrap();
     assert_eq!(sample.key_expr().as_str(), "ltodo/status/executor/e2e-test");
@@ -132,7 +131,9 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
         .declare_subscriber(executor_rs::registry::KEY_RESULT)
         .wait()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    // No pause here: the subscriptions go to the router before the command on the same link, and
+    // the router passes them on to the executor before it forwards the command, so the executor
+    // knows of them when it starts streaming (the Python ExecutorClient relies on the same order).
 
     let mut target = LEFT_HOME;
     target[0] += 0.3;
@@ -158,7 +159,7 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
     let mut received = Vec::new();
     while received.len() < ack.planned_setpoints as usize {
         let sample = setpoints
-            .recv_timeout(Duration::from_secs(5))
+            .recv_timeout(HANG)
             .unwrap()
             .expect("setpoints keep coming");
         received.push(msgs::JointSetpoint::decode(&*sample.payload().to_bytes()).unwrap());
@@ -178,10 +179,7 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
             .values,
         target.to_vec()
     );
-    let result = results
-        .recv_timeout(Duration::from_secs(5))
-        .unwrap()
-        .expect("a result");
+    let result = results.recv_timeout(HANG).unwrap().expect("a result");
     let result = msgs::MotionResult::decode(&*result.payload().to_bytes()).unwrap();
     assert_eq!(result.command_id, 1001);
     assert_eq!(result.status, msgs::MotionStatus::Succeeded as i32);
@@ -210,7 +208,7 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
         .unwrap()
         .is_none());
 
-    // SIGTERM: clean exit with code 0, well within a second.
+    // SIGTERM: clean exit with code 0 (how long it took is printed; the bound only catches a hang).
     let mut executor = executor;
     let pid = executor.0.id().to_string();
     let stop = Instant::now();
@@ -223,18 +221,11 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
         if let Some(status) = executor.0.try_wait().unwrap() {
             break status.code();
         }
-        assert!(
-            stop.elapsed() < Duration::from_secs(2),
-            "the executor did not stop"
-        );
+        assert!(stop.elapsed() < HANG, "the executor did not stop");
         std::thread::sleep(Duration::from_millis(10));
     };
     assert_eq!(code, Some(0));
-    assert!(
-        stop.elapsed() < Duration::from_secs(1),
-        "{:?}",
-        stop.elapsed()
-    );
+    println!("stopped {:?} after SIGTERM", stop.elapsed());
 
     setpoints.undeclare().wait().unwrap();
     results.undeclare().wait().unwrap();

@@ -1,9 +1,13 @@
 //! Streaming a primitive: gripper commands interleaved with the setpoints in stream order, and
 //! what cancel (jerk-limited stop) and e-stop (immediate) do in the middle of a primitive.
+//!
+//! Interrupts are raised on an event (the sink publishing a given setpoint), and the sink notes
+//! for each item whether the interrupt was already raised, so no verdict depends on how busy
+//! the machine is.
 
 use std::cell::RefCell;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::Duration;
 
 use executor_rs::limits::scaled_robot_limits;
 use executor_rs::msgs::{self, motion_command::Primitive, Arm, GripperAction};
@@ -24,9 +28,20 @@ enum Item {
     Gripper(msgs::GripperCommand),
 }
 
+/// Records every item with whether the interrupt was raised before it; on publishing setpoint
+/// `signal_at`, tells `signal` (a thread that then raises the interrupt).
 #[derive(Default)]
 struct Recorder {
-    items: RefCell<Vec<(Instant, Item)>>,
+    items: RefCell<Vec<(bool, Item)>>,
+    interrupt: Arc<Interrupt>,
+    signal_at: Option<(u32, mpsc::SyncSender<()>)>,
+}
+
+impl Recorder {
+    fn record(&self, item: Item) {
+        let after_interrupt = self.interrupt.get() != InterruptKind::None;
+        self.items.borrow_mut().push((after_interrupt, item));
+    }
 }
 
 impl SetpointSink for Recorder {
@@ -36,14 +51,16 @@ impl SetpointSink for Recorder {
     }
     fn publish(&self, payload: Vec<u8>) {
         let s = msgs::JointSetpoint::decode(payload.as_slice()).unwrap();
-        self.items
-            .borrow_mut()
-            .push((Instant::now(), Item::Setpoint(s)));
+        let index = s.index;
+        self.record(Item::Setpoint(s));
+        if let Some((at, signal)) = &self.signal_at {
+            if *at == index {
+                signal.send(()).unwrap();
+            }
+        }
     }
     fn publish_gripper(&self, command: msgs::GripperCommand) {
-        self.items
-            .borrow_mut()
-            .push((Instant::now(), Item::Gripper(command)));
+        self.record(Item::Gripper(command));
     }
 }
 
@@ -99,38 +116,40 @@ fn gripper_commands_come_in_stream_order_before_their_setpoint() {
     assert_eq!(setpoints, motion.plan.setpoints.len());
 }
 
-fn interrupted(
-    kind: InterruptKind,
-    after: Duration,
-) -> (Motion, Vec<(Instant, Item)>, Outcome, Instant) {
+/// The pinch grasp streamed with `kind` raised by another thread as soon as setpoint `index` is
+/// published (so it lands while the loop waits for the next deadline); returns the motion, the
+/// recorded items (each with whether the interrupt was raised before it) and the outcome.
+fn interrupted(kind: InterruptKind, index: u32) -> (Motion, Vec<(bool, Item)>, Outcome) {
     let motion = pinch_grasp();
-    let sink = Recorder::default();
-    let interrupt = Arc::new(Interrupt::default());
-    let raised = Arc::new(Mutex::new(None));
+    let (tx, rx) = mpsc::sync_channel(1);
+    let sink = Recorder {
+        signal_at: Some((index, tx)),
+        ..Recorder::default()
+    };
     let handle = {
-        let interrupt = interrupt.clone();
-        let raised = raised.clone();
+        let interrupt = sink.interrupt.clone();
         std::thread::spawn(move || {
-            std::thread::sleep(after);
-            *raised.lock().unwrap() = Some(Instant::now());
-            interrupt.request(kind);
+            if rx.recv().is_ok() {
+                interrupt.request(kind);
+            }
         })
     };
-    let report = stream(&motion, &sink, &interrupt, &common::params(PERIOD));
+    let report = stream(&motion, &sink, &sink.interrupt, &common::params(PERIOD));
+    drop(sink.signal_at);
     handle.join().unwrap();
-    let at = raised.lock().unwrap().expect("raised");
-    (motion, sink.items.into_inner(), report.outcome, at)
+    (motion, sink.items.into_inner(), report.outcome)
 }
+
+/// 0.5 s in: the approach segment (after the first dwell of 0.3 s) is under way.
+const INTERRUPT_AT: u32 = (500 / 4) as u32;
 
 #[test]
 fn cancel_during_a_primitive_stops_within_the_jerk_limited_distance() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    // 0.5 s in: the approach segment (after the first dwell of 0.3 s) is under way.
-    let (motion, items, outcome, at) =
-        interrupted(InterruptKind::Cancel, Duration::from_millis(500));
+    let (motion, items, outcome) = interrupted(InterruptKind::Cancel, INTERRUPT_AT);
     assert_eq!(outcome, Outcome::Cancelled);
     let limits = scaled_robot_limits(1.0);
-    let setpoints: Vec<(Instant, msgs::JointSetpoint)> = items
+    let setpoints: Vec<(bool, msgs::JointSetpoint)> = items
         .iter()
         .filter_map(|(t, i)| match i {
             Item::Setpoint(s) => Some((*t, s.clone())),
@@ -143,10 +162,10 @@ fn cancel_during_a_primitive_stops_within_the_jerk_limited_distance() {
     // No gripper command after the cancel.
     assert!(items
         .iter()
-        .all(|(t, i)| !matches!(i, Item::Gripper(_)) || *t < at));
-    // From the setpoint at the cancel: each joint brakes within v^2 / (2 a) + v a / j (the
-    // jerk ramps) of where it was.
-    let k = setpoints.iter().position(|(t, _)| *t >= at).unwrap();
+        .all(|(after, i)| !matches!(i, Item::Gripper(_)) || !*after));
+    // From the setpoint at the cancel (the last one published before it): each joint brakes
+    // within v^2 / (2 a) + v a / j (the jerk ramps) of where it was.
+    let k = setpoints.iter().position(|(after, _)| *after).unwrap();
     let at_cancel = &setpoints[k.saturating_sub(1)].1;
     let planned = &motion.plan.setpoints[at_cancel.index as usize];
     for j in 0..7 {
@@ -165,16 +184,25 @@ fn cancel_during_a_primitive_stops_within_the_jerk_limited_distance() {
 #[test]
 fn estop_during_a_primitive_stops_at_once() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let (motion, items, outcome, at) =
-        interrupted(InterruptKind::EStop, Duration::from_millis(500));
+    let (motion, items, outcome) = interrupted(InterruptKind::EStop, INTERRUPT_AT);
     assert!(matches!(outcome, Outcome::EStopped { .. }));
-    // Nothing is published more than one period after the e-stop was raised.
-    for (t, _) in &items {
-        assert!(
-            *t <= at + PERIOD,
-            "published {:?} after the e-stop",
-            *t - at
-        );
+    // After the e-stop was raised, at most the setpoint already due goes out (with any gripper
+    // command placed before it), and nothing after that.
+    let after: Vec<&Item> = items
+        .iter()
+        .filter(|(after, _)| *after)
+        .map(|(_, i)| i)
+        .collect();
+    let setpoints_after = after
+        .iter()
+        .filter(|i| matches!(i, Item::Setpoint(_)))
+        .count();
+    assert!(
+        setpoints_after <= 1,
+        "{setpoints_after} setpoints after the e-stop"
+    );
+    if setpoints_after == 1 {
+        assert!(matches!(after.last(), Some(Item::Setpoint(_))), "{after:?}");
     }
     let setpoints = items
         .iter()

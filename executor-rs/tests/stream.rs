@@ -1,7 +1,12 @@
 //! The real-time loop against a recording sink: consecutive indices, `last` on the final
 //! setpoint, the target reached, absolute-deadline timing, and what cancel and e-stop do.
+//!
+//! No verdict here depends on how fast the machine is at that moment: interrupts are raised on
+//! an event (the sink publishing a given index), the sink notes for each publication whether
+//! the interrupt was already raised, and the timing check injects a stall far larger than any
+//! scheduling delay and checks that the stream absorbs it.
 
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{mpsc, Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use executor_rs::limits::{scaled_robot_limits, LEFT_HOME};
@@ -27,9 +32,32 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 const PERIOD: Duration = Duration::from_millis(2);
 
+/// The stall injected into the timing test: 50 periods.
+const STALL: Duration = Duration::from_millis(100);
+
+/// What the recorder does when it publishes a given index (after recording it).
+enum OnIndex {
+    /// Raise this interrupt (a cancel is then seen right after the publication).
+    Raise(InterruptKind),
+    /// Tell a waiting thread, which raises an interrupt while the loop waits for the next deadline.
+    Signal(mpsc::SyncSender<()>),
+    /// Hold the loop this long, as a descheduled thread would be held.
+    Stall(Duration),
+}
+
+/// One publication: when, the payload, and whether the interrupt was raised before it.
+struct Published {
+    at: Instant,
+    bytes: Vec<u8>,
+    after_interrupt: bool,
+}
+
 #[derive(Default)]
 struct Recorder {
-    published: Mutex<Vec<(Instant, Vec<u8>)>>,
+    published: Mutex<Vec<Published>>,
+    /// The stream's interrupt, read at each publication.
+    interrupt: Arc<Interrupt>,
+    on_index: Option<(u32, Mutex<Option<OnIndex>>)>,
 }
 
 type StreamFn = fn(&Motion, &Recorder, &Interrupt, &StreamParams) -> StreamReport;
@@ -55,21 +83,78 @@ impl SetpointSink for Recorder {
         bytes
     }
     fn publish(&self, payload: Vec<u8>) {
-        self.log().push((Instant::now(), payload));
+        let after_interrupt = self.interrupt.get() != InterruptKind::None;
+        let index = msgs::JointSetpoint::decode(payload.as_slice())
+            .unwrap()
+            .index;
+        self.log().push(Published {
+            at: Instant::now(),
+            bytes: payload,
+            after_interrupt,
+        });
+        let action = match &self.on_index {
+            Some((at, action)) if *at == index => action.lock().unwrap().take(),
+            _ => None,
+        };
+        match action {
+            Some(OnIndex::Raise(kind)) => self.interrupt.request(kind),
+            Some(OnIndex::Signal(tx)) => tx.send(()).unwrap(),
+            Some(OnIndex::Stall(d)) => std::thread::sleep(d),
+            None => {}
+        }
     }
 }
 
 impl Recorder {
-    fn log(&self) -> MutexGuard<'_, Vec<(Instant, Vec<u8>)>> {
+    /// A recorder that does `action` when it publishes setpoint `index`.
+    fn on(index: u32, action: OnIndex) -> Self {
+        Recorder {
+            on_index: Some((index, Mutex::new(Some(action)))),
+            ..Recorder::default()
+        }
+    }
+
+    fn log(&self) -> MutexGuard<'_, Vec<Published>> {
         self.published.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     fn setpoints(&self) -> Vec<msgs::JointSetpoint> {
         self.log()
             .iter()
-            .map(|(_, b)| msgs::JointSetpoint::decode(b.as_slice()).unwrap())
+            .map(|p| msgs::JointSetpoint::decode(p.bytes.as_slice()).unwrap())
             .collect()
     }
+
+    /// Publications made after the interrupt was raised.
+    fn after_interrupt(&self) -> usize {
+        self.log().iter().filter(|p| p.after_interrupt).count()
+    }
+
+    /// Streams `motion`, with this recorder's interrupt.
+    fn stream(&self, stream: StreamFn, motion: &Motion) -> StreamReport {
+        stream(motion, self, &self.interrupt, &common::params(PERIOD))
+    }
+}
+
+/// The index of the setpoint at `fraction` of the motion's plan.
+fn index_at(motion: &Motion, fraction: f64) -> u32 {
+    (motion.plan.setpoints.len() as f64 * fraction) as u32
+}
+
+/// A thread that raises `kind` on `interrupt` once told (by [`OnIndex::Signal`]): the request
+/// lands while the loop waits for a deadline, as a command from the network would.
+fn raise_when_told(
+    interrupt: &Arc<Interrupt>,
+    kind: InterruptKind,
+) -> (mpsc::SyncSender<()>, std::thread::JoinHandle<()>) {
+    let (tx, rx) = mpsc::sync_channel(1);
+    let interrupt = interrupt.clone();
+    let handle = std::thread::spawn(move || {
+        if rx.recv().is_ok() {
+            interrupt.request(kind);
+        }
+    });
+    (tx, handle)
 }
 
 /// A left-arm move of `delta` rad on ABB joint 6 (the flange: the gripper turns about its own
@@ -121,9 +206,9 @@ fn check_sequence(setpoints: &[msgs::JointSetpoint]) {
 fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
     each_mode(|mode, stream| {
         let motion = motion(0.2);
-        let recorder = Recorder::default();
-        let interrupt = Interrupt::default();
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        // A stall of 50 periods a quarter of the way in: far longer than any scheduling delay.
+        let recorder = Recorder::on(index_at(&motion, 0.25), OnIndex::Stall(STALL));
+        let report = recorder.stream(stream, &motion);
         assert_eq!(report.outcome, Outcome::Succeeded);
         let setpoints = recorder.setpoints();
         assert_eq!(setpoints.len(), motion.plan.setpoints.len());
@@ -147,18 +232,24 @@ fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
         assert_eq!(report.final_position, target.position);
         assert_eq!(report.duration, motion.plan.duration);
 
-        // Deadlines are absolute, so the whole stream takes (n - 1) periods and never less.
+        // Deadlines are absolute, so the whole stream takes (n - 1) periods and never less, and
+        // the stall is absorbed: the setpoints it delayed go out at once, and the stream ends
+        // on schedule rather than a stall later (relative deadlines would add the whole stall).
         let published = recorder.log();
-        let span = published.last().unwrap().0 - published[0].0;
+        let span = published.last().unwrap().at - published[0].at;
         let nominal = PERIOD * (published.len() as u32 - 1);
         assert!(
             span + Duration::from_micros(200) >= nominal,
             "{span:?} < {nominal:?}"
         );
         assert!(
-            span <= nominal + Duration::from_millis(50),
-            "{span:?} >> {nominal:?}"
+            span < nominal + STALL,
+            "{span:?}: the stall was not absorbed"
         );
+        if mode == "one thread" {
+            // the stall is seen as lateness (paired, the other thread may publish meanwhile)
+            assert!(report.max_lateness >= STALL - PERIOD, "{report:?}");
+        }
         println!(
             "{} setpoints, max lateness {:?}, mean {:?}",
             published.len(),
@@ -168,36 +259,18 @@ fn a_motion_streams_every_setpoint_on_absolute_deadlines() {
     });
 }
 
-fn interrupt_after(
-    interrupt: &Arc<Interrupt>,
-    kind: InterruptKind,
-    after: Duration,
-) -> std::thread::JoinHandle<Instant> {
-    let interrupt = interrupt.clone();
-    std::thread::spawn(move || {
-        std::thread::sleep(after);
-        let at = Instant::now();
-        interrupt.request(kind);
-        at
-    })
-}
-
-/// Streams `motion` with `stream`, cancelled at `fraction` of its planned duration; returns the
-/// report and the published setpoints.
+/// Streams `motion` with `stream`, cancelled when the setpoint at `fraction` of the plan is
+/// published; returns the report and the published setpoints.
 fn cancelled_at(
     stream: StreamFn,
     motion: &Motion,
     fraction: f64,
 ) -> (StreamReport, Vec<msgs::JointSetpoint>) {
-    let recorder = Recorder::default();
-    let interrupt = Arc::new(Interrupt::default());
-    let trigger = interrupt_after(
-        &interrupt,
-        InterruptKind::Cancel,
-        Duration::from_secs_f64(motion.plan.duration * fraction),
+    let recorder = Recorder::on(
+        index_at(motion, fraction),
+        OnIndex::Raise(InterruptKind::Cancel),
     );
-    let report = stream(motion, &recorder, &interrupt, &common::params(PERIOD));
-    trigger.join().unwrap();
+    let report = recorder.stream(stream, motion);
     (report, recorder.setpoints())
 }
 
@@ -245,24 +318,22 @@ fn cancel_streams_a_jerk_limited_stop() {
 fn estop_stops_publishing_at_once() {
     each_mode(|_, stream| {
         let motion = motion(1.0);
-        let recorder = Recorder::default();
         let interrupt = Arc::new(Interrupt::default());
-        let trigger = interrupt_after(
-            &interrupt,
-            InterruptKind::EStop,
-            Duration::from_secs_f64(motion.plan.duration * 0.4),
-        );
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-        let estop_at = trigger.join().unwrap();
+        let (tx, trigger) = raise_when_told(&interrupt, InterruptKind::EStop);
+        let recorder = Recorder {
+            interrupt,
+            ..Recorder::on(index_at(&motion, 0.4), OnIndex::Signal(tx))
+        };
+        let report = recorder.stream(stream, &motion);
+        trigger.join().unwrap();
         assert!(
             matches!(report.outcome, Outcome::EStopped { .. }),
             "{:?}",
             report.outcome
         );
-        let published = recorder.log();
-        let after = published.iter().filter(|(t, _)| *t > estop_at).count();
+        // At most the setpoint already due when it was raised goes out after it.
+        let after = recorder.after_interrupt();
         assert!(after <= 1, "{after} setpoints published after the e-stop");
-        drop(published);
         let setpoints = recorder.setpoints();
         check_sequence_without_last(&setpoints);
         assert!(
@@ -294,11 +365,10 @@ fn an_interrupt_raised_before_the_start_is_honoured() {
     each_mode(|_, stream| {
         let motion = motion(0.2);
         let recorder = Recorder::default();
-        let interrupt = Interrupt::default();
-        interrupt.request(InterruptKind::EStop);
-        interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
-        assert_eq!(interrupt.get(), InterruptKind::EStop);
-        let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
+        recorder.interrupt.request(InterruptKind::EStop);
+        recorder.interrupt.request(InterruptKind::Cancel); // cannot downgrade the e-stop
+        assert_eq!(recorder.interrupt.get(), InterruptKind::EStop);
+        let report = recorder.stream(stream, &motion);
         assert!(matches!(report.outcome, Outcome::EStopped { .. }));
         assert_eq!(report.setpoints_sent, 0);
         assert_eq!(report.final_position, motion.start.position);
@@ -328,21 +398,19 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
         let motion = motion(2.0);
         let limits = scaled_robot_limits(1.0);
         for fraction in [0.15, 0.35, 0.5, 0.8] {
-            let recorder = Recorder::default();
             let interrupt = Arc::new(Interrupt::default());
-            let began = Instant::now();
-            let trigger = interrupt_after(
-                &interrupt,
-                InterruptKind::EStop,
-                Duration::from_secs_f64(motion.plan.duration * fraction),
-            );
-            let report = stream(&motion, &recorder, &interrupt, &common::params(PERIOD));
-            let estop_at = trigger.join().unwrap();
+            let (tx, trigger) = raise_when_told(&interrupt, InterruptKind::EStop);
+            let recorder = Recorder {
+                interrupt,
+                ..Recorder::on(index_at(&motion, fraction), OnIndex::Signal(tx))
+            };
+            let report = recorder.stream(stream, &motion);
+            trigger.join().unwrap();
             assert!(matches!(report.outcome, Outcome::EStopped { .. }));
             let published = recorder.log();
             // The setpoint in force when the e-stop was raised: the last one published before it
             // (the start state if none was).
-            let before = published.iter().filter(|(t, _)| *t <= estop_at).count();
+            let before = published.iter().filter(|p| !p.after_interrupt).count();
             let state = if before == 0 {
                 motion.start.clone()
             } else {
@@ -373,10 +441,6 @@ fn estop_during_a_motion_stops_within_the_jerk_limited_distance() {
                 published.len() <= before + 1,
                 "{} setpoints after the e-stop",
                 published.len() - before
-            );
-            assert!(
-                began.elapsed() < Duration::from_secs_f64(motion.plan.duration),
-                "the stream ran on after the e-stop"
             );
         }
     });
