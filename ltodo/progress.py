@@ -17,15 +17,23 @@ from typing import IO, TypeVar
 T = TypeVar("T")
 
 
+STDERR = "stderr"  # the process's stderr at call time (not at import: tests and tools swap it)
+
+
 def interactive(stream: IO[str] | None) -> bool:
-    """Whether ``stream`` is a terminal (a bar would be seen there)."""
-    return stream is not None and hasattr(stream, "isatty") and stream.isatty()
+    """Whether ``stream`` is a terminal (a bar would be seen there); a closed stream is not."""
+    try:
+        return stream is not None and hasattr(stream, "isatty") and stream.isatty()
+    except ValueError:  # closed
+        return False
 
 
 def progress(
-    items: Iterable[T], desc: str, total: int | None = None, stream: IO[str] | None = sys.stderr
+    items: Iterable[T], desc: str, total: int | None = None, stream: IO[str] | None | str = STDERR
 ) -> Iterator[T]:
     """``items`` with a tqdm bar named ``desc`` on ``stream`` when it is a terminal, else as they are."""
+    if stream == STDERR:
+        stream = sys.stderr
     if not interactive(stream):
         yield from items
         return

@@ -65,7 +65,8 @@ class UntangleParameters:
         into_reach_pull: how far a point next to an unreachable tangle is dragged towards the
             workspace centre, at most (both arms reach the centre; the sides only one each).
         min_grasp_separation: least distance between the two grasps of a dilation (the YuMi's
-            gripper bases are 6 x 5 cm: with the fingers across the cable, two hands closer than about 6 cm collide).
+            gripper bases are 6 x 5 cm: with the fingers across the cable, two hands closer than
+            about 6 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
         verify: run the verification reveal move before stopping.
         separation_lift, separation_distance: the endpoint separation move.
