@@ -201,8 +201,11 @@ class Untangle(Policy):
 
     # --- perception ---------------------------------------------------------------------------
     def _perceive(self, starts: np.ndarray | None = None) -> _Seen:
+        clock = self.ports.clock
+        t0 = clock()
         frame = self.ports.camera.capture()
         self.frame_stamp = frame.stamp
+        t1 = clock()
         traced = self.ports.perception.trace(frame, starts)
         if starts is None and self.working_end is not None and traced.traces:
             # Keep tracing from the working end: if the cable's trace starts elsewhere but one of
@@ -213,6 +216,7 @@ class Untangle(Policy):
                 if again.traces:
                     rest = [t for t in traced.traces if not self._same_cable(t, again.traces[0])]
                     traced = Traced([again.traces[0], *rest], traced.endpoints)
+        t2 = clock()
         topologies: list[CableTopology | None] = []
         errors: list[str] = []
         if traced.traces and all(t.termination == "endpoint" for t in traced.traces):
@@ -233,7 +237,14 @@ class Untangle(Policy):
             f"{len(traced.traces)} trace(s) ({', '.join(t.termination for t in traced.traces)}), "
             f"{len(traced.endpoints)} endpoint(s), knots {kinds}",
             traces=list(traced.traces),
-            details={"endpoints": str(len(traced.endpoints))},
+            details={
+                "endpoints": str(len(traced.endpoints)),
+                # where the compute of a step goes: capture, tracing (with a re-trace from the
+                # working end), topology of every complete trace
+                "capture_s": f"{t1 - t0:.3f}",
+                "trace_s": f"{t2 - t1:.3f}",
+                "topology_s": f"{clock() - t2:.3f}",
+            },
         )
         return seen
 
@@ -540,10 +551,12 @@ class Untangle(Policy):
                 tried += 1
                 # drag the point (next to the tangle) to the workspace centre, where both arms reach
                 action = ExposureMove(alt, self._towards_centre(alt.position, self.params.into_reach_pull))
+                requested = self.ports.clock()
                 outcome = self.ports.robot.run(action)
                 if outcome.status == "refused":
                     continue
                 self.actions += 1
+                self.compute.append(max(requested + outcome.planning_seconds - self.t_perceived, 0.0))
                 self._decide(
                     "outcome", f"{action.name} (into reach): {outcome.status}", action=action, outcome=outcome
                 )

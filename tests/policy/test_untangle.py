@@ -176,6 +176,7 @@ def test_nothing_reachable_near_the_knot_drags_the_cable_into_reach():
     assert "into_reach" in branches(log)
     assert isinstance(robot.done[1], CagePinchDilation)
     assert report.outcome == "succeeded"
+    assert len(report.compute_seconds) == report.actions  # the drag is an action like any other
 
 
 def test_action_limit_stops_a_knot_that_never_comes_undone():
