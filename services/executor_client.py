@@ -90,7 +90,7 @@ class ExecutorClient:
         busy one); the wait continues until the ``last`` setpoint is in, or ``timeout`` seconds
         from the start have passed."""
         deadline = time.monotonic() + timeout
-        ack = self.submit(command)
+        ack = self.submit(command, timeout=timeout)
         if not ack.accepted:
             with self._lock:
                 setpoints = self._setpoints.pop(ack.command_id, [])

@@ -13,6 +13,8 @@ from services.executor_client import ExecutorClient
 
 pytestmark = pytest.mark.usefixtures("executor")
 
+HANG = 120.0  # seconds: bounds a hang only; a busy machine answers late, not never
+
 
 def _move(left=None, right=None, arm=motion_pb2.ARM_BOTH, scale=1.0) -> motion_pb2.MotionCommand:
     jm = motion_pb2.JointMove(arm=arm, speed_scale=scale)
@@ -26,11 +28,11 @@ def _move(left=None, right=None, arm=motion_pb2.ARM_BOTH, scale=1.0) -> motion_p
 def test_status_answers_with_the_registry_digest(bus):
     from services.runtime.registry import Registry
 
-    (status,) = bus.query("ltodo/status/executor/*", None, health_pb2.ServiceStatus)
+    (status,) = bus.query("ltodo/status/executor/*", None, health_pb2.ServiceStatus, timeout=HANG)
     assert status.service == "executor" and status.instance == "executor-test"
     assert status.state == health_pb2.SERVICE_STATE_READY
     assert status.registry_digest == Registry.load().digest
-    assert "ltodo/alive/executor/executor-test" in bus.alive("ltodo/alive/**")
+    assert "ltodo/alive/executor/executor-test" in bus.alive("ltodo/alive/**", timeout=HANG)
 
 
 def test_joint_move_streams_every_setpoint_then_completes(bus):

@@ -43,7 +43,9 @@ def simulator(router):
 
 
 def _centreline(bus) -> np.ndarray:
-    (reply,) = bus.query("ltodo/sim/ground_truth", sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruthReply)
+    (reply,) = bus.query(
+        "ltodo/sim/ground_truth", sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruthReply, timeout=120.0
+    )
     assert not reply.error.code, reply.error.message
     return np.array([[p.x, p.y, p.z] for p in reply.truth.cables[0].centreline])
 

@@ -49,7 +49,11 @@ def test_service_stops_cleanly_on_signal(router, bus, sig):
     try:
         status = _wait_ready(bus)
         assert status.state == health_pb2.SERVICE_STATE_READY
-        assert bus.alive("ltodo/alive/perception/*") == ["ltodo/alive/perception/p-1"]
+        # the token may reach the router after the status queryable: wait for it
+        deadline = time.monotonic() + HANG
+        while not bus.alive("ltodo/alive/perception/*") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert bus.alive("ltodo/alive/perception/*", timeout=HANG) == ["ltodo/alive/perception/p-1"]
         proc.send_signal(sig)
         code = proc.wait(timeout=HANG)  # a hang fails here; how fast it stops is not the verdict
     finally:

@@ -41,7 +41,7 @@ def test_setpoints_drive_the_simulated_robot_in_lockstep(bus, simulator):
             arrived.notify_all()
 
     bus.subscribe("ltodo/sim/robot_state", motion_pb2.RobotState, keep)
-    (before,) = bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=1), sim_pb2.StepReply)
+    (before,) = bus.query("ltodo/sim/step", sim_pb2.StepRequest(steps=1), sim_pb2.StepReply, timeout=HANG)
     assert not before.error.code, before.error.message
     client = ExecutorClient(bus)
     (left,) = yumi.random_targets(np.random.default_rng(11), 1, fraction=0.15)

@@ -103,9 +103,19 @@ fn executor_serves_status_and_streams_a_motion_over_zenoh() {
         std::thread::sleep(Duration::from_millis(100));
     }
 
-    // Status on the wildcard every monitor uses.
-    let replies = client.get("ltodo/status/**").timeout(HANG).wait().unwrap();
-    let reply = replies.recv().unwrap();
+    // Status on the wildcard every monitor uses. The token and the status queryable are declared
+    // one after the other, so the router may know the token first: ask until the status answers.
+    let reply = loop {
+        let replies = client.get("ltodo/status/**").timeout(HANG).wait().unwrap();
+        if let Ok(reply) = replies.recv() {
+            break reply;
+        }
+        assert!(
+            started.elapsed() < HANG,
+            "the executor's status never answered"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
     let sample = reply.result().unwrap();
     assert_eq!(sample.key_expr().as_str(), "ltodo/status/executor/e2e-test");
     assert_eq!(
