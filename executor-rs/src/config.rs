@@ -550,7 +550,11 @@ mod tests {
             ..Overrides::default()
         };
         let config = NodeConfig::resolve(env(&[("LTODO_PACE", "lockstep")]), &flags).unwrap();
-        assert_eq!(config.pace, Pace::Realtime, "the flag wins over the environment");
+        assert_eq!(
+            config.pace,
+            Pace::Realtime,
+            "the flag wins over the environment"
+        );
         assert_eq!(config.lockstep_window, 25);
         for (key, bad) in [
             ("LTODO_PACE", "fast"),

@@ -221,8 +221,7 @@ pub struct SimClockReport {
 impl SimClockReport {
     /// Records a report and wakes the streaming thread.
     pub fn update(&self, last_command_id: u64, setpoints_taken: u32) {
-        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) =
-            (last_command_id, setpoints_taken);
+        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = (last_command_id, setpoints_taken);
         self.changed.notify_all();
     }
 }
@@ -795,16 +794,16 @@ fn run<S: SetpointSink>(
                 publish_paired(&out, shared, thread, item, params, interrupt)
             }
             // Setpoint `index` may go once more than `index - window` are taken.
-            Pacer::Lockstep(flow) => match flow
-                .wait_taken((index + 1).saturating_sub(flow.params.window), interrupt)
-            {
-                Room::Ready => {
-                    out.publish(item);
-                    Some(Duration::ZERO)
+            Pacer::Lockstep(flow) => {
+                match flow.wait_taken((index + 1).saturating_sub(flow.params.window), interrupt) {
+                    Room::Ready => {
+                        out.publish(item);
+                        Some(Duration::ZERO)
+                    }
+                    Room::Interrupted => None,
+                    Room::Stalled => break flow.stalled(index),
                 }
-                Room::Interrupted => None,
-                Room::Stalled => break flow.stalled(index),
-            },
+            }
         };
         let Some(lateness) = published else {
             break hard_outcome(interrupt);
