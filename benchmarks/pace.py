@@ -48,7 +48,9 @@ def _pick(points: np.ndarray, side: float) -> int:
 
 
 def _dilation(bus) -> motion_pb2.MotionCommand:
-    (reply,) = bus.query("ltodo/sim/ground_truth", sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruthReply)
+    (reply,) = bus.query(
+        "ltodo/sim/ground_truth", sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruthReply, timeout=60.0
+    )
     points = np.array([[p.x, p.y, p.z] for p in reply.truth.cables[0].centreline])
     return motion_pb2.MotionCommand(
         cage_pinch_dilation=motion_pb2.CagePinchDilation(
@@ -96,7 +98,7 @@ def run_pace(pace: str, trials: int, port: int) -> list[dict]:
             out = []
             for trial in range(trials):
                 scene = sim_pb2.ScenarioRequest(name="overhand", seed=0)
-                (loaded,) = bus.query("ltodo/sim/scenario", scene, sim_pb2.ScenarioReply)
+                (loaded,) = bus.query("ltodo/sim/scenario", scene, sim_pb2.ScenarioReply, timeout=120.0)
                 if loaded.error.code:
                     raise RuntimeError(loaded.error.message)
                 for name, command in (
