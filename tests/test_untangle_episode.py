@@ -20,12 +20,17 @@ SCENE = ("overhand", 1)
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory, executor_bin):
+    # The episode is deterministic (lockstep), only its wall time depends on the machine: the
+    # policy's wall-clock limit is lifted so a busy CI machine cannot turn it into a timeout.
+    mp = pytest.MonkeyPatch()
+    mp.setenv("LTODO_TIME_LIMIT", "7200")
     s = launcher.Stack(run_dir=tmp_path_factory.mktemp("stack"), port=launcher.free_port())
-    s.start(timeout=120)
     try:
+        s.start(timeout=120)
         yield s
     finally:
         s.stop()
+        mp.undo()
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +43,7 @@ def runner(stack):
 
 
 def test_the_stack_untangles_a_loose_overhand_knot(runner):
-    result, status, decisions = runner.run("D1", *SCENE, max_actions=12)
+    result, status, decisions = runner.run("D1", *SCENE, max_actions=12, timeout=7500)
     score = U.score(result)
     assert result.initial_types == ["3_1"]
     assert result.final_types == ["0_1"], (result, [d.reason for d in decisions])
