@@ -74,11 +74,12 @@ class HealthMonitor:
         h.samples += 1
 
 
-def cage_offset(world) -> float:
-    """Largest distance (m) from a cage's centre to the nearest capsule axis of its cable."""
+def cage_offset(world, held=None) -> float:
+    """Largest distance (m) from a cage's centre to the nearest capsule axis of its cable (of the
+    grasps ``held``, default every grasp of ``world``)."""
     p = world.p
     worst = 0.0
-    for g in world.grasps.values():
+    for g in world.grasps.values() if held is None else held:
         if g.kind != grasps.CAGE or g.cage_body is None:
             continue
         centre = np.array(p.getBasePositionAndOrientation(g.cage_body, **world._pc)[0])

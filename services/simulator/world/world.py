@@ -67,6 +67,10 @@ class PhysicsParams:
     # with contact force), so a held cable whose strands overlap by more than ``press_limit`` m is
     # being pulled hard through itself; the grasps let go. 0 or less turns it off.
     press_limit: float = 0.004
+    # And for a cable forced against a cage's bars: the cable touches a bar at 3 mm from the cage's
+    # centre (bar axes at radius + 6 mm, bars 3 mm); past ``cage_press_limit`` m it is being pushed
+    # into them (clean pulls stay within 4.3 mm), and a harder pull pushes it through: let go.
+    cage_press_limit: float = 0.007
 
 
 @dataclass
@@ -259,6 +263,12 @@ class World:
             for cp in self.p.getContactPoints(**self._pc):
                 if cp[1] in owner and cp[2] in owner and -float(cp[8]) > self.physics.press_limit:
                     pressed.update((owner[cp[1]], owner[cp[2]]))
+        if self.physics.cage_press_limit > 0:
+            from services.simulator.world.health import cage_offset
+
+            for g in self.grasps.values():
+                if g.kind == grasps.CAGE and cage_offset(self, [g]) > self.physics.cage_press_limit:
+                    pressed.add(g.cable)
         for ci in sorted({g.cable for g in self.grasps.values()}):
             a, b = self.cables[ci].joint_points(self.client)
             stretched = len(a) and float(np.linalg.norm(a - b, axis=1).max()) > self.physics.stretch_limit
