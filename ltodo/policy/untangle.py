@@ -69,6 +69,8 @@ class UntangleParameters:
             about 6 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
         verify: run the verification reveal move before stopping.
+        min_length_fraction: a trace shorter than this fraction of the longest trace of its cable
+            has skipped cable; its "no knot" is not believed.
         separation_lift, separation_distance: the endpoint separation move.
     """
 
@@ -85,6 +87,7 @@ class UntangleParameters:
     into_reach_pull: float = 0.25
     max_refusals: int = 24
     verify: bool = True
+    min_length_fraction: float = 0.8
     separation_lift: float = 0.15
     separation_distance: float = 0.2
 
@@ -103,6 +106,7 @@ class _Seen:
     traced: Traced
     topologies: list[CableTopology | None]  # per trace, None when not analysed or refused
     errors: list[str]
+    short: str = ""  # why the traces look incomplete against earlier ones ('' when they do not)
 
 
 @register
@@ -133,6 +137,7 @@ class Untangle(Policy):
         self.last_endpoint: np.ndarray | None = None
         self.knot_type = ""
         self.verifying = False
+        self.lengths: dict[tuple, float] = {}
         try:
             while True:
                 self._check_limits()
@@ -229,7 +234,7 @@ class Untangle(Policy):
                     errors.append(f"trace {i}: {exc}")
         else:
             topologies = [None] * len(traced.traces)
-        seen = _Seen(frame, traced, topologies, errors)
+        seen = _Seen(frame, traced, topologies, errors, self._shortened(traced))
         self.seen = seen
         kinds = [t.knot_type if t is not None else "?" for t in topologies]
         self._decide(
@@ -397,6 +402,33 @@ class Untangle(Policy):
 
     def _no_knot(self, seen: _Seen) -> None:
         kinds = [t.knot_type for t in seen.topologies if t is not None]
+        short = seen.short
+        if short:
+            self._unclear(seen, short)
+            return
+        if self.verifying and self.params.verify:
+            # The verification pass also reads every cable from its other end: a tracer that
+            # skipped a loop from one end rarely skips the same one from the other.
+            for tr in seen.traced.traces:
+                back = self.ports.perception.trace(seen.frame, tr.end.reshape(1, 2))
+                if not back.traces or back.traces[0].termination != "endpoint":
+                    continue
+                others = [t for t in seen.traced.traces if t is not tr]
+                try:
+                    topo = self.ports.topology.analyze(seen.frame, [back.traces[0], *others])
+                except ValueError:
+                    continue
+                if topo.knotted:
+                    self._decide(
+                        "verify",
+                        f"traced from its other end the cable has a knot ({topo.knot_type}): not untangled",
+                        traces=[back.traces[0]],
+                        knot_type=topo.knot_type,
+                    )
+                    self.verifying = False
+                    self._knot(_Seen(seen.frame, Traced([back.traces[0], *others], seen.traced.endpoints),
+                                     [topo, *([None] * len(others))], []), 0)  # fmt: skip
+                    return
         if not self.params.verify or self.verifying:
             self._finish(
                 "succeeded",
@@ -413,6 +445,27 @@ class Untangle(Policy):
             "no knot found: verification reveal move (endpoint separation), then a fresh perception pass",
             self._separations(planner, tr.start, tr.end),
         )
+
+    def _shortened(self, traced: Traced) -> str:
+        """Why the traces look incomplete ('' when they do not): a cable's trace much shorter than
+        the longest trace seen from either of its ends skipped cable (a loop, a knot), so "no knot"
+        cannot be trusted from it. Records the lengths for the next look."""
+        why = ""
+        for tr in traced.traces:
+            if tr.termination != "endpoint":
+                continue
+            n = float(np.linalg.norm(np.diff(tr.path, axis=0), axis=1).sum())
+            key = self._cable_key(tr)
+            longest = self.lengths.get(key, 0.0)
+            self.lengths[key] = max(longest, n)
+            if not why and longest and n < self.params.min_length_fraction * longest:
+                why = f"a trace is {n:.0f} px, the cable's longest was {longest:.0f} px: cable was skipped"
+        return why
+
+    def _cable_key(self, tr: CableTrace) -> tuple:
+        """Traces of one cable share their pair of ends (in either order), on an 80 px grid."""
+        ends = [tuple(int(v) for v in np.round(p / 80.0)) for p in (tr.start, tr.end)]
+        return tuple(sorted(ends))
 
     # --- actions ------------------------------------------------------------------------------
     def _planner(self, frame: Frame) -> GraspPlanner:

@@ -125,6 +125,46 @@ def test_verification_that_disagrees_continues_the_loop():
     assert report.outcome == "succeeded" and report.verified
 
 
+def test_verification_reads_the_cable_from_its_other_end_too():
+    # one end's trace misses the knot (a skipped loop); from the other end it is seen
+    scene = FakeScene([FakeCable(line((20, 60), (140, 60)), knots=1, dilations_per_knot=1)])
+    ports, robot, log = ports_for(scene)
+    real = ports.topology.analyze
+
+    def one_sided(frame, traces):
+        t = real(frame, traces)
+        if t.knotted and np.allclose(traces[0].start, (20, 60)):
+            return type(t)(False, "0_1", 0)
+        return t
+
+    ports.topology.analyze = one_sided
+    report = Untangle().run(ports, SPEC)
+    said = [d.reason for d in log.decisions if d.branch == "verify"]
+    assert any("other end" in r for r in said)
+    assert [type(a) for a in robot.done][:2] == [EndpointSeparation, CagePinchDilation]
+    assert report.outcome == "succeeded"
+
+
+def test_a_trace_that_got_much_shorter_is_not_believed():
+    # a U-shaped cable; after the reveal move the tracer jumps across the U (same two ends, half
+    # the length), as it does when it skips a loop: its "no knot" is not believed
+    u = np.vstack([line((20, 60), (140, 60)), line((140, 62), (140, 80), 5), line((140, 80), (20, 80))])
+    scene = FakeScene([FakeCable(u)])
+    ports, robot, log = ports_for(scene)
+    real = ports.perception.trace
+
+    def skipping(frame, starts=None):
+        out = real(frame, starts)
+        if len(robot.done) == 1:
+            out.traces[0].path = np.vstack([out.traces[0].path[:10], out.traces[0].path[-10:]])
+        return out
+
+    ports.perception.trace = skipping
+    Untangle().run(ports, SPEC)
+    unclear = [d.reason for d in log.decisions if d.branch == "unclear"]
+    assert unclear and "skipped" in unclear[0]
+
+
 def test_distractor_cables_are_left_alone():
     knotted = FakeCable(line((20, 30), (140, 30)), knots=1, dilations_per_knot=1)
     distractor = FakeCable(line((20, 90), (140, 90)))
@@ -208,14 +248,18 @@ def test_working_end_is_kept_across_actions():
     ports, robot, log = ports_for(scene)
     # the fake's grasps sit at a quarter and a half of the trace from its start: the start is nearer
     Untangle().run(ports, SPEC)
-    assert all(c is None for c in ports.perception.calls)  # never needed a re-trace
+    # never needed a re-trace: the one start is the verification's look from the other end
+    starts = [c for c in ports.perception.calls if c is not None]
+    assert len(starts) == 1 and np.allclose(starts[0], [[140.0, 60.0]])
     scene2 = FakeScene([FakeCable(line((140, 60), (20, 60)), knots=1, dilations_per_knot=3)])
     ports2, robot2, log2 = ports_for(scene2)
     # flip the fake topology's grasps to the far half by tracing from the other end
     ports2.topology.analyze = _grasps_far_half(ports2.topology.analyze)
     Untangle().run(ports2, SPEC)
     starts = [c for c in ports2.perception.calls if c is not None]
-    assert starts and all(np.allclose(s[0], (20, 60)) for s in starts)
+    # every trace from the working end, but the verification's look from the other end at the end
+    assert len(starts) > 1 and all(np.allclose(s[0], (20, 60)) for s in starts[:-1])
+    assert np.allclose(starts[-1][0], (140, 60))
     assert "working_end" in branches(log2)
 
 
