@@ -1,13 +1,14 @@
 """``ltodo bench pace``: wall time of one primitive at the executor's real-time vs lockstep pace.
 
 Issue 15: experiments must not wait on the wall clock where nothing real moves. This starts a
-local stack (router, executor-rs, the simulator in lockstep on the ``overhand`` scene, seed 0)
-once per pace and runs, per trial, a cage-pinch dilation (8 cm) on two points of the cable and a
-``home`` back, each timed from the command to the moment the simulator has taken its last
-setpoint (``step_after``, so a real-time stream's backlog in a slow simulator is counted, and a
-fast simulator's waiting on the wall clock too). The scene is reloaded before each trial, so every
-trial moves the same cable. Paces alternate per trial round (A B A B ...), each in a fresh stack,
-so drift of a shared machine falls on both.
+local stack (router, executor-rs, the simulator in lockstep) once per pace and runs, per trial,
+on the ``overhand`` scene (seed 0) a cage-pinch dilation (8 cm) on two points of the cable and a
+``home`` back, or with ``--scene empty`` (an empty table, physics much faster than real time) a
+two-arm joint move and a ``home`` back; each is timed from the command to the moment the
+simulator has taken its last setpoint (``step_after``, so a real-time stream's backlog in a slow
+simulator is counted, and a fast simulator's waiting on the wall clock too). The cable scene is
+reloaded before each trial, so every trial moves the same cable. Paces alternate per trial round
+(A B A B ...), each in a fresh stack, so drift of a shared machine falls on both.
 
 Figures go into BENCHMARKS.md (section ``pace``) unless ``--no-write``; ``--json`` prints the raw
 trials. Speed figures are measurements of this machine, never asserts.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -61,6 +63,20 @@ def _dilation(bus) -> motion_pb2.MotionCommand:
     )
 
 
+def _joint_move() -> motion_pb2.MotionCommand:
+    """Both arms to a fixed target in the middle of their ranges (drawn once, seeded)."""
+    from ltodo import yumi
+
+    left, right = yumi.random_targets(np.random.default_rng(3), 2, fraction=0.6)
+    return motion_pb2.MotionCommand(
+        joint_move=motion_pb2.JointMove(
+            arm=motion_pb2.ARM_BOTH,
+            left=motion_pb2.JointVector(values=left),
+            right=motion_pb2.JointVector(values=right),
+        )
+    )
+
+
 def _timed(bus, client, command: motion_pb2.MotionCommand) -> dict:
     """Runs ``command`` until the simulator has taken its last setpoint; what it took."""
     from services.simulator.client import step_after
@@ -84,25 +100,42 @@ def _timed(bus, client, command: motion_pb2.MotionCommand) -> dict:
     }
 
 
-def run_pace(pace: str, trials: int, port: int) -> list[dict]:
-    """One stack at ``pace``; ``trials`` rounds of dilation + home on a freshly loaded scene."""
+def run_pace(pace: str, trials: int, port: int, scene: str = "overhand") -> list[dict]:
+    """One stack at ``pace``; ``trials`` rounds of dilation (joint move on ``empty``) + home on a
+    freshly loaded scene."""
     from services.executor_client import ExecutorClient
     from services.runtime.bus import ZenohBus
 
     with tempfile.TemporaryDirectory(prefix="ltodo-pace-") as run_dir:
         stack = launcher.Stack(run_dir=Path(run_dir), port=port, services=("simulator",), pace=pace)
-        stack.start(timeout=180.0)
+        # An empty table is no scenario: the simulator starts with none (its setting, inherited).
+        saved = os.environ.get("LTODO_SCENARIO")
+        if scene == "empty":
+            os.environ["LTODO_SCENARIO"] = ""
+        try:
+            stack.start(timeout=180.0)
+        finally:
+            if saved is None:
+                os.environ.pop("LTODO_SCENARIO", None)
+            else:
+                os.environ["LTODO_SCENARIO"] = saved
         bus = ZenohBus.open("client", [stack.endpoint], [])
         try:
             client = ExecutorClient(bus)
             out = []
             for trial in range(trials):
-                scene = sim_pb2.ScenarioRequest(name="overhand", seed=0)
-                (loaded,) = bus.query("ltodo/sim/scenario", scene, sim_pb2.ScenarioReply, timeout=120.0)
-                if loaded.error.code:
-                    raise RuntimeError(loaded.error.message)
+                if scene != "empty":
+                    request = sim_pb2.ScenarioRequest(name=scene, seed=0)
+                    (loaded,) = bus.query("ltodo/sim/scenario", request, sim_pb2.ScenarioReply, timeout=120.0)
+                    if loaded.error.code:
+                        raise RuntimeError(loaded.error.message)
+                first = (
+                    ("joint_move", _joint_move())
+                    if scene == "empty"
+                    else ("cage_pinch_dilation", _dilation(bus))
+                )
                 for name, command in (
-                    ("cage_pinch_dilation", _dilation(bus)),
+                    first,
                     ("home", motion_pb2.MotionCommand(home=motion_pb2.Home(arm=motion_pb2.ARM_BOTH))),
                 ):
                     out.append({"pace": pace, "trial": trial, "motion": name, **_timed(bus, client, command)})
@@ -142,6 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ltodo bench pace", description=__doc__)
     parser.add_argument("--trials", type=int, default=3, help="rounds per pace (A B A B ...)")
     parser.add_argument("--pace", choices=PACES, action="append", help="only these paces (repeatable)")
+    parser.add_argument(
+        "--scene",
+        choices=("overhand", "empty"),
+        default="overhand",
+        help="overhand: dilation; empty: joint move",
+    )
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--json", action="store_true", help="print the raw trials as JSON")
     args = parser.parse_args(argv)
@@ -149,17 +188,23 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     for _round in range(args.trials):
         for pace in paces:
-            rows += run_pace(pace, 1, launcher.free_port())
+            rows += run_pace(pace, 1, launcher.free_port(), args.scene)
     text = table(rows)
     print(json.dumps(rows, indent=1) if args.json else text)
     if not args.no_write and len(paces) == len(PACES):
         from benchmarks.results import write_section
 
+        where = (
+            "an empty table"
+            if args.scene == "empty"
+            else f"`{args.scene}` seed 0, reloaded before each round"
+        )
+
         write_section(
-            "pace",
-            "### Executor pace: real-time vs lockstep with the simulator\n\n"
+            f"pace-{args.scene}",
+            f"### Executor pace: real-time vs lockstep with the simulator, `{args.scene}` scene\n\n"
             f"{args.trials} rounds per pace, each in a fresh stack (router, executor-rs, simulator in "
-            "lockstep on `overhand` seed 0, reloaded before each round); wall time from the command to "
+            f"lockstep on {where}); wall time from the command to "
             "the simulator's taking of the last setpoint; median (min-max). Backlog at result: setpoints "
             "the simulator had still to take when the `MotionResult` arrived.\n\n" + text,
         )
