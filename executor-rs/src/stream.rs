@@ -183,8 +183,9 @@ pub const DEFAULT_LOCKSTEP_WINDOW: u32 = 16;
 
 /// Default of [`LockstepParams::stall_timeout`]: generous, because the simulator's world lock is
 /// also taken by captures and ground-truth queries, which can hold it for a good fraction of a
-/// second; a simulator that is gone or not in lockstep takes nothing at all, which this still
-/// reports within seconds.
+/// second; a simulator that is gone (or was never started) takes nothing at all, which this
+/// still reports within seconds. (A simulator running on the wall clock does take setpoints, as
+/// fast as they come, which is why the launcher pairs lockstep pace only with a lockstep one.)
 pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(10);
 
 impl Default for LockstepParams {
