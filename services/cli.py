@@ -236,6 +236,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         print("ltodo experiment: --trials and --max-actions must be >= 1", file=sys.stderr)
         return 2
 
+    from services.experiment import code_version
+
+    code = code_version()
+
     def body(bus) -> int:
         try:
             summary, results = run_experiment(
@@ -252,7 +256,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         print(U.table([summary]))
         if not args.no_write:
             argv = f"ltodo experiment untangle --tier {args.tier} --trials {args.trials} --seed {args.seed}"
-            write_results(args.tier, summary, results, argv)
+            write_results(args.tier, summary, results, argv, code=code)
             print("written to EXPERIMENTS.md")
         return 0
 

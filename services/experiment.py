@@ -51,6 +51,8 @@ def load_scenario(bus: Bus, scenario: str, seed: int) -> sim_pb2.ScenarioReply:
         )
     except BusError as exc:
         raise ExperimentError(f"scenario {scenario!r} seed {seed}: {exc}") from exc
+    if reply.error.code:
+        raise ExperimentError(f"scenario {scenario!r} seed {seed}: {reply.error.message}")
     if reply.cable_count == 0:
         raise ExperimentError(f"scenario {scenario!r} seed {seed} has no cable: nothing to untangle")
     return reply
@@ -152,14 +154,38 @@ def episode_rows(results: list[U.EpisodeResult]) -> str:
     return "\n".join(lines)
 
 
+def code_version() -> str:
+    """The commit the running code comes from, ``+dirty`` with uncommitted changes (taken when a
+    run starts: the results file is written at its end, when HEAD may have moved on)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root, check=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=root
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def write_results(
-    tier: str, summary: U.TierSummary, results: list[U.EpisodeResult], argv: str, path: Path = RESULTS
+    tier: str,
+    summary: U.TierSummary,
+    results: list[U.EpisodeResult],
+    argv: str,
+    path: Path = RESULTS,
+    code: str = "",
 ) -> None:
     from benchmarks.results import write_section
 
     body = (
         f"### Untangling, tier {tier} ({', '.join(U.TIERS[tier])})\n\n"
-        f"`{argv}`\n\n{U.table([summary])}\n\n<details><summary>episodes</summary>\n\n{episode_rows(results)}\n\n"
+        f"`{argv}` (code: commit {code or code_version()} when the run started)\n\n"
+        f"{U.table([summary])}\n\n<details><summary>episodes</summary>\n\n{episode_rows(results)}\n\n"
         "</details>\n"
     )
     if not path.exists():
