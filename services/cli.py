@@ -365,7 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
     stack_args(p)
     p.add_argument("--task", default="untangle", help="untangle (default) or motion-check (arms only)")
     p.add_argument("--scenario", default="overhand", help="simulator scenario (overhand: tier D1)")
-    p.add_argument("--seed", type=int, default=0, help="scenario seed, also seeds the policy's draws")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="scenario seed, also seeds the policy's draws (1: a loose overhand the policy undoes, the "
+        "integration test's scene; most held-out seeds are not undone yet, see EXPERIMENTS.md)",
+    )
     p.add_argument("--max-actions", type=int, default=12, help="action budget of the episode")
     p.add_argument("--episode-timeout", type=float, default=1200.0, help="seconds to wait for the policy")
     p.set_defaults(func=cmd_episode)
