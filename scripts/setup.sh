@@ -22,6 +22,9 @@ echo "setup: installing Python packages (editable, with dev extras)"
 
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HOME/.cache/ltodo/cargo-target}
 source scripts/cxx-env.sh
-echo "setup: building executor-rs (release) in $CARGO_TARGET_DIR"
-(cd executor-rs && cargo build --release --locked)
+echo "setup: building executor-rs (release) and its test binaries in $CARGO_TARGET_DIR"
+# One build: the test binaries share every dependency with the executor (Cargo.toml turns on the
+# features the dev-dependencies would add), so building them here costs only the crate's own test
+# targets, and `cargo test --release` in scripts/test.sh compiles nothing.
+(cd executor-rs && cargo build --release --locked && cargo test --release --locked --no-run -q)
 echo "setup: done (executor: $CARGO_TARGET_DIR/release/executor-rs)"
