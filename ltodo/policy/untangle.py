@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -137,6 +138,7 @@ class Untangle(Policy):
         self.last_endpoint: np.ndarray | None = None
         self.knot_type = ""
         self.verifying = False
+        self.frame_stamp = 0
         self.lengths: dict[tuple, float] = {}
         try:
             while True:
@@ -163,14 +165,12 @@ class Untangle(Policy):
         if self.ports.clock() - self.t_start > self.time_limit:
             self._finish("failed", "time_limit", f"over {self.time_limit:.0f} s")
 
-    def _finish(self, outcome: str, reason: str, message: str, verified: bool = False) -> None:
+    def _finish(self, outcome: str, reason: str, message: str, verified: bool = False) -> NoReturn:
         self._decide("done" if outcome == "succeeded" else "stop", f"{reason}: {message}")
         raise _Stop({"outcome": outcome, "reason": reason, "message": message, "verified": verified})
 
     def _decide(self, branch: str, reason: str, **kw) -> Decision:
-        d = Decision(
-            self.step, self.actions, branch, reason, frame_stamp=getattr(self, "frame_stamp", 0), **kw
-        )
+        d = Decision(self.step, self.actions, branch, reason, frame_stamp=self.frame_stamp, **kw)
         self.decisions.append(d)
         self.ports.log.publish(d)
         return d
@@ -568,6 +568,7 @@ class Untangle(Policy):
             f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
             action=action,
             outcome=outcome,
+            compute_seconds=self.compute[-1],
         )
         if outcome.status == "failed":
             self._finish(
@@ -611,7 +612,11 @@ class Untangle(Policy):
                 self.actions += 1
                 self.compute.append(max(requested + outcome.planning_seconds - self.t_perceived, 0.0))
                 self._decide(
-                    "outcome", f"{action.name} (into reach): {outcome.status}", action=action, outcome=outcome
+                    "outcome",
+                    f"{action.name} (into reach): {outcome.status}",
+                    action=action,
+                    outcome=outcome,
+                    compute_seconds=self.compute[-1],
                 )
                 if outcome.status == "failed":
                     self._finish("failed", "manipulation_failure", f"{action.name} failed: {outcome.message}")
@@ -619,7 +624,6 @@ class Untangle(Policy):
         self._finish(
             "failed", "unreachable", f"{branch}: no point of the cable near the grasp could be reached"
         )
-        raise AssertionError("unreachable")  # _finish raises
 
 
 def _grasp_of(action: Action | None) -> GraspPose | None:

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from ltodo.policy import actions as A
 from ltodo.policy.camera_model import PinholeCamera
 from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, GraspPixel, MotionOutcome, Traced
-from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, sim_pb2, topology_pb2, trace_pb2
+from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, topology_pb2, trace_pb2
 from services.executor_client import ExecutorClient
 from services.runtime.bus import Bus, BusError
 from services.simulator.client import step_after
@@ -346,5 +346,4 @@ __all__ = [
     "command_for",
     "decision_to_proto",
     "frame_from_proto",
-    "sim_pb2",
 ]

@@ -27,6 +27,7 @@ from services.simulator.world import grasp as grasps
 from services.simulator.world import invariant
 from services.simulator.world.cable import Cable, resample_chain
 from services.simulator.world.camera import CameraModel, Render, render
+from services.simulator.world.health import cage_offset
 from services.simulator.world.layout import lift
 from services.simulator.world.robot import ARMS, TABLE_URDF, Robot
 from services.simulator.world.scenarios import SCENARIOS, WORKSPACE, SceneDesign
@@ -264,8 +265,6 @@ class World:
                 if cp[1] in owner and cp[2] in owner and -float(cp[8]) > self.physics.press_limit:
                     pressed.update((owner[cp[1]], owner[cp[2]]))
         if self.physics.cage_press_limit > 0:
-            from services.simulator.world.health import cage_offset
-
             for g in self.grasps.values():
                 if g.kind == grasps.CAGE and cage_offset(self, [g]) > self.physics.cage_press_limit:
                     pressed.add(g.cable)
