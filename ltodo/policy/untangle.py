@@ -608,6 +608,13 @@ class Untangle(Policy):
                 requested = self.ports.clock()
                 outcome = self.ports.robot.run(action)
                 if outcome.status == "refused":
+                    # said like every other refusal, so a recording holds every robot answer
+                    self._decide(
+                        "refused",
+                        f"{action.name} (into reach) refused ({outcome.code}: {outcome.message})",
+                        action=action,
+                        outcome=outcome,
+                    )
                     continue
                 self.actions += 1
                 self.compute.append(max(requested + outcome.planning_seconds - self.t_perceived, 0.0))

@@ -219,6 +219,29 @@ def test_nothing_reachable_near_the_knot_drags_the_cable_into_reach():
     assert len(report.compute_seconds) == report.actions  # the drag is an action like any other
 
 
+def test_every_robot_answer_is_a_decision_in_order():
+    """A recording of the decisions holds every answer the robot gave (refusals while dragging into
+    reach included), in order: what a replay of the episode plays back."""
+    scene = FakeScene([FakeCable(line((20, 60), (140, 60)), knots=1, dilations_per_knot=1)])
+    state = {"exposures": 0}
+
+    def refuse(a):
+        if isinstance(a, ExposureMove):
+            state["exposures"] += 1
+            return "COLLISION" if state["exposures"] == 1 else None  # the first drag is refused too
+        return None if state["exposures"] > 1 else "COLLISION"
+
+    robot = FakeRobot(scene, refuse=refuse)
+    calls = []
+    run = robot.run
+    robot.run = lambda a: calls.append((a, (o := run(a)).status)) or o
+    ports, robot, log = ports_for(scene, robot)
+    Untangle().run(ports, SPEC)
+    said = [(d.action, d.outcome.status) for d in log.decisions if d.outcome is not None]
+    assert said == calls and len(calls) >= 4
+    assert any("(into reach) refused" in d.reason for d in log.decisions)
+
+
 def test_action_limit_stops_a_knot_that_never_comes_undone():
     scene = FakeScene([FakeCable(line((20, 60), (140, 60)), knots=1, dilations_per_knot=100)])
     ports, robot, log = ports_for(scene)

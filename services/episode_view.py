@@ -1,0 +1,224 @@
+"""What a recorded episode looked like, frame by frame: for ``ltodo viz`` and the HTML report.
+
+A recording holds the frames the policy captured (``ltodo/sim/capture`` exchanges), the topology
+answers on each (``ltodo/topology/analyze`` exchanges) and every decision (``ltodo/policy/decision``).
+:func:`episode_steps` lines them up by frame; :func:`draw_step` draws one step with
+:mod:`ltodo.viz.overlay`; :func:`report_data` and :func:`write_report` make the HTML page of
+:mod:`ltodo.viz.report`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ltodo.viz import report as R
+from ltodo_msgs import camera_pb2, common_pb2, policy_pb2, topology_pb2
+from services.policy.ports import camera_from_proto, frame_from_proto
+from services.policy.replay import CAPTURE_KEY, DECISION_KEY, EPISODE_KEY, TIMING_DETAILS
+
+TOPOLOGY_KEY = "ltodo/topology/analyze"
+
+
+class ViewError(ValueError):
+    """The recording holds no episode to show (or no frame ``N``)."""
+
+
+@dataclass
+class PlannedGrasp:
+    """A gripper target of a primitive, in pixels of the frame it was planned on."""
+
+    arm: str
+    role: str  # cage | pinch | grasp | left | right
+    pixel: tuple[float, float]
+    yaw: float  # radians, the fingers' closing axis in the image (x right, y down)
+
+
+@dataclass
+class ViewStep:
+    """One observed frame and what happened on it."""
+
+    index: int
+    frame: camera_pb2.Frame
+    decisions: list[policy_pb2.PolicyDecision] = field(default_factory=list)
+    topology: list[topology_pb2.TopologyReply] = field(default_factory=list)
+
+    @property
+    def observe(self) -> policy_pb2.PolicyDecision | None:
+        return next((d for d in self.decisions if d.branch == "observe"), None)
+
+    def planned(self) -> list[PlannedGrasp]:
+        """The grasps of the first primitive chosen on this frame (what the robot was sent)."""
+        cmd = next((d.command for d in self.decisions if d.HasField("command")), None)
+        if cmd is None:
+            return []
+        cam = camera_from_proto(self.frame.camera)
+        targets: list[tuple[str, str, common_pb2.Pose]] = []
+        kind = cmd.WhichOneof("primitive")
+        arm_name = {1: "left", 2: "right"}
+        if kind == "cage_pinch_dilation":
+            c = cmd.cage_pinch_dilation
+            targets = [(arm_name.get(c.cage.arm, "?"), "cage", c.cage.pose), (arm_name.get(c.pinch.arm, "?"), "pinch", c.pinch.pose)]
+        elif kind in ("exposure_move", "perturbation"):
+            g = getattr(cmd, kind).grasp
+            targets = [(arm_name.get(g.arm, "?"), "grasp", g.pose)]
+        elif kind == "endpoint_separation":
+            e = cmd.endpoint_separation
+            targets = [("left", "left", e.left), ("right", "right", e.right)]
+        out = []
+        for arm, role, pose in targets:
+            p = np.array([[pose.position.x, pose.position.y, pose.position.z]])
+            px = cam.project(p)[0]
+            q = pose.orientation
+            axis_world = Rotation.from_quat([q.x, q.y, q.z, q.w]).apply([1.0, 0.0, 0.0])
+            tip = cam.project(p + 0.02 * axis_world[None, :])[0]
+            yaw = math.atan2(tip[1] - px[1], tip[0] - px[0])
+            out.append(PlannedGrasp(arm, role, (float(px[0]), float(px[1])), yaw))
+        return out
+
+
+@dataclass
+class EpisodeView:
+    """The steps of one episode, with its request and final status."""
+
+    request: policy_pb2.EpisodeRequest
+    status: policy_pb2.EpisodeStatus
+    steps: list[ViewStep]
+    before: list[policy_pb2.PolicyDecision]
+    metadata: dict[str, dict[str, str]]
+
+
+def episode_steps(recording, episode: int | None = None) -> EpisodeView:
+    """Line up frames, topology answers and decisions of one episode (default: the last)."""
+    runs = [x for x in recording.exchanges(EPISODE_KEY) if x.reply is not None]
+    if not runs:
+        raise ViewError(f"{recording.path}: no policy episode was recorded")
+    run = runs[-1] if episode is None else next((x for x in runs if x.reply.episode_id == episode), None)
+    if run is None:
+        raise ViewError(f"{recording.path}: no episode {episode}")
+    eid = run.reply.episode_id
+    decisions = [m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid]
+    inside = lambda x: run.received_ns <= x.received_ns <= run.replied_ns  # noqa: E731
+    captures = [x for x in recording.exchanges(CAPTURE_KEY) if x.reply is not None and inside(x)]
+    topo = [x for x in recording.exchanges(TOPOLOGY_KEY) if x.reply is not None and inside(x)]
+    by_stamp = {x.reply.frame.header.stamp_ns: x for x in captures}
+    steps: list[ViewStep] = []
+    before: list[policy_pb2.PolicyDecision] = []
+    seen: dict[int, ViewStep] = {}
+    for d in decisions:
+        if d.branch == "observe" and d.step not in seen:
+            cap = by_stamp.get(d.frame_stamp_ns)
+            if cap is None:
+                continue
+            step = ViewStep(len(steps) + 1, cap.reply.frame)
+            step._captured_ns = cap.replied_ns  # type: ignore[attr-defined]
+            seen[d.step] = step
+            steps.append(step)
+        target = seen.get(d.step)
+        (target.decisions if target is not None else before).append(d)
+    # topology answers belong to the frame captured last before they were asked
+    for x in topo:
+        owner = None
+        for s in steps:
+            if s._captured_ns <= x.received_ns:  # type: ignore[attr-defined]
+                owner = s
+        if owner is not None:
+            owner.topology.append(x.reply)
+    return EpisodeView(run.request, run.reply, steps, before, recording.metadata)
+
+
+def draw_step(step: ViewStep) -> np.ndarray:
+    """The frame of ``step`` with its traces, crossings, knots, cage/pinch points and planned grasps."""
+    from ltodo.viz import overlay as O
+
+    rgb = frame_from_proto(step.frame).rgb
+    obs = step.observe
+    traces = [np.array([(p.pixel.x, p.pixel.y) for p in t.points]).reshape(-1, 2) for t in (obs.traces if obs else [])]
+    crossings, knots, grasps = [], [], []
+    for reply in step.topology[:1]:  # the cable of interest's answer
+        for c in reply.crossings:
+            crossings.append(O.CrossingMark((c.pixel.x, c.pixel.y), bool(c.over), float(c.confidence)))
+        for k in reply.knots:
+            ids = [reply.crossings[i].pixel for i in range(k.first, min(k.last + 1, len(reply.crossings)))]
+            knots.append(O.KnotMark([(p.x, p.y) for p in ids], reply.knot_type))
+        kinds = {topology_pb2.GRASP_KIND_CAGE: "cage", topology_pb2.GRASP_KIND_PINCH: "pinch"}
+        for g in reply.grasps:
+            if g.kind in kinds:
+                grasps.append(O.GraspMark(kinds[g.kind], (g.pixel.x, g.pixel.y)))
+    planned = [O.PlannedMark(p.arm, p.role, p.pixel, p.yaw) for p in step.planned()]
+    return O.draw_overlay(rgb, traces=traces, crossings=crossings, knots=knots, grasps=grasps, planned=planned)
+
+
+def _primitive(d: policy_pb2.PolicyDecision) -> str:
+    if not d.HasField("command"):
+        return ""
+    return d.command.WhichOneof("primitive") or ""
+
+
+def _report_decision(d: policy_pb2.PolicyDecision) -> R.ReportDecision:
+    timings = {}
+    for kv in d.details:
+        if kv.key in TIMING_DETAILS:
+            try:
+                timings[kv.key.removesuffix("_s")] = float(kv.value)
+            except ValueError:
+                pass
+    error = ""
+    if d.error.code or d.error.message:
+        error = common_pb2.ErrorCode.Name(d.error.code).removeprefix("ERROR_CODE_")
+        error = f"{error}: {d.error.message}" if d.error.message else error
+    return R.ReportDecision(
+        d.step, d.actions, d.branch, d.reason, _primitive(d), d.outcome, error, d.compute_seconds, timings
+    )
+
+
+def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None = None) -> R.EpisodeReportData:
+    """The report's page data: every step drawn, its decisions and the episode's timings."""
+    import cv2
+
+    status = view.status
+    outcome = policy_pb2.EpisodeOutcome.Name(status.outcome).removeprefix("EPISODE_OUTCOME_").lower()
+    all_facts = {
+        "task": view.request.task or "untangle",
+        "seed": str(view.request.seed),
+        "episode": str(status.episode_id),
+        "policy outcome": outcome,
+        "actions": str(status.actions),
+    }
+    for group in view.metadata.values():
+        for k, v in group.items():
+            all_facts.setdefault(k, v)
+    all_facts.update(facts or {})
+    data = R.EpisodeReportData(title or f"Episode {status.episode_id}: {all_facts['task']}", all_facts)
+    timings: dict[str, list[float]] = {"compute per action": []}
+    for s in view.steps:
+        img = draw_step(s)
+        ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(img[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if not ok:
+            raise ViewError(f"could not encode frame {s.index}")
+        rows = [_report_decision(d) for d in s.decisions]
+        for r in rows:
+            for k, v in r.timings.items():
+                timings.setdefault(k, []).append(v)
+            if r.branch == "outcome" and r.compute_seconds:
+                timings["compute per action"].append(r.compute_seconds)
+        obs = s.observe
+        data.frames.append(
+            R.ReportFrame(f"Frame {s.index} (step {obs.step if obs else '?'})", jpg.tobytes(), decisions=rows, caption=obs.reason if obs else "")
+        )
+    data.decisions_before = [_report_decision(d) for d in view.before]
+    data.timings = {k: v for k, v in timings.items() if v}
+    return data
+
+
+def write_report(recording, out: str | Path, episode: int | None = None, facts: dict[str, str] | None = None) -> Path:
+    """Write the HTML report of an episode of an open recording; returns its path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    view = episode_steps(recording, episode)
+    out.write_text(R.render_html(report_data(view, facts=facts)), encoding="utf-8")
+    return out
