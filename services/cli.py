@@ -6,7 +6,11 @@ ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo d
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
 ltodo router             a Zenoh router (what `ltodo up` runs first)
-ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots -> BENCHMARKS.md
+ltodo record [--out DIR] [--duration S]   record a live system to MCAP, one file per episode
+ltodo replay FILE.mcap [--speed X | --fast]   republish a recording on its original keys
+ltodo inspect FILE.mcap  keys, counts, first/last times, metadata and dropped messages of a recording
+ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots|recording
+                         -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology FILE.json|- [--json]   crossings, cancellation, knots, exact knot type (- reads stdin)
 ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
@@ -272,6 +276,7 @@ BENCHMARKS = {
     "executor": "benchmarks.executor",
     "pace": "benchmarks.pace",
     "knots": "benchmarks.knots",
+    "recording": "benchmarks.recording",
 }
 
 
@@ -388,6 +393,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jsonl", default="", help="also append every episode's result to this file")
     p.add_argument("--no-write", action="store_true", help="print only; leave EXPERIMENTS.md alone")
     p.set_defaults(func=cmd_experiment)
+
+    from services.recorder.cli import add_parsers as recording_parsers
+
+    recording_parsers(sub, port)
 
     p = sub.add_parser("bench", help="run a benchmark")
     p.add_argument("name", choices=sorted(BENCHMARKS))

@@ -76,6 +76,10 @@ pub struct RunArgs {
     /// lockstep: as fast as a lockstep simulator takes them, flow-controlled by ltodo/sim/clock.
     #[arg(long, value_enum)]
     pub pace: Option<Pace>,
+    /// Publish every answered command on ltodo/tap/executor/<instance> for recorders (default
+    /// true; LTODO_TAP).
+    #[arg(long)]
+    pub tap: Option<bool>,
     /// Lockstep pace: most setpoints published ahead of what the simulator reports taken
     /// (default 16).
     #[arg(long)]
@@ -123,6 +127,7 @@ fn run(args: RunArgs) -> ExitCode {
         spin_margin_us: args.spin_margin_us,
         paired_loop: args.paired_loop,
         pace: args.pace,
+        tap: args.tap,
         lockstep_window: args.lockstep_window,
         lockstep_stall_ms: args.lockstep_stall_ms,
         instance: args.instance,
@@ -145,6 +150,7 @@ fn run(args: RunArgs) -> ExitCode {
         spin_margin_us = config.spin_margin_us,
         paired_loop = config.paired_loop,
         pace = config.pace.as_str(),
+        tap = config.tap,
         lockstep_window = config.lockstep_window,
         lockstep_stall_ms = config.lockstep_stall_ms,
         instance = %config.instance,

@@ -113,6 +113,7 @@ message_table!(
     PolicyDecision,
     // recorder.proto
     RecordingStatus,
+    QueryExchange,
     // sim.proto
     ScenarioRequest,
     ScenarioReply,

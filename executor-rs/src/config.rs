@@ -9,6 +9,7 @@
 //! | pace: `realtime` (one setpoint per control period on the wall clock, for a robot) or `lockstep` (as fast as a lockstep simulator takes them, flow-controlled by `ltodo/sim/clock`) | `realtime` | `LTODO_PACE` | `--pace` |
 //! | lockstep window: most setpoints published ahead of what the simulator reports taken | 16 | `LTODO_LOCKSTEP_WINDOW` | `--lockstep-window` |
 //! | lockstep stall timeout, milliseconds: a simulator that takes nothing this long fails the motion | 10000 | `LTODO_LOCKSTEP_STALL_MS` | `--lockstep-stall-ms` |
+//! | tap: publish every answered command (request, ack, times) on `ltodo/tap/executor/<instance>` for recorders | on | `LTODO_TAP` | `--tap` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
 //! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |
@@ -104,6 +105,9 @@ pub struct NodeConfig {
     pub paired_loop: bool,
     /// Real-time or lockstep pace.
     pub pace: Pace,
+    /// Publish each answered command (request, ack, receive and reply times) on the tap key
+    /// after the ack left, for recorders; dropped, never waited for, under congestion.
+    pub tap: bool,
     /// Lockstep: most setpoints published ahead of what the simulator reports taken.
     pub lockstep_window: u32,
     /// Lockstep: milliseconds without a setpoint taken before the motion fails.
@@ -129,6 +133,7 @@ impl Default for NodeConfig {
             spin_margin_us: crate::stream::SPIN_MARGIN.as_secs_f64() * 1e6,
             paired_loop: true,
             pace: Pace::Realtime,
+            tap: true,
             lockstep_window: crate::stream::DEFAULT_LOCKSTEP_WINDOW,
             lockstep_stall_ms: crate::stream::DEFAULT_STALL_TIMEOUT.as_secs_f64() * 1e3,
             instance: format!("executor-{}", std::process::id()),
@@ -153,6 +158,8 @@ pub struct Overrides {
     pub paired_loop: Option<bool>,
     /// `--pace`.
     pub pace: Option<Pace>,
+    /// `--tap`.
+    pub tap: Option<bool>,
     /// `--lockstep-window`.
     pub lockstep_window: Option<u32>,
     /// `--lockstep-stall-ms`.
@@ -183,6 +190,17 @@ fn error(source: &str, message: impl Into<String>) -> ConfigError {
     ConfigError {
         source_name: source.to_string(),
         message: message.into(),
+    }
+}
+
+fn parse_bool(source: &str, value: &str) -> Result<bool, ConfigError> {
+    match value.trim() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "0" | "false" | "no" | "off" => Ok(false),
+        _ => Err(error(
+            source,
+            format!("`{value}` is not a yes or no (1/0, true/false)"),
+        )),
     }
 }
 
@@ -229,16 +247,10 @@ impl NodeConfig {
             })?;
         }
         if let Some(value) = env("LTODO_PAIRED_LOOP") {
-            config.paired_loop = match value.trim() {
-                "1" | "true" | "yes" | "on" => true,
-                "0" | "false" | "no" | "off" => false,
-                _ => {
-                    return Err(error(
-                        "LTODO_PAIRED_LOOP",
-                        format!("`{value}` is not a yes or no (1/0, true/false)"),
-                    ))
-                }
-            };
+            config.paired_loop = parse_bool("LTODO_PAIRED_LOOP", &value)?;
+        }
+        if let Some(value) = env("LTODO_TAP") {
+            config.tap = parse_bool("LTODO_TAP", &value)?;
         }
         if let Some(value) = env("LTODO_PACE") {
             config.pace = value.parse().map_err(|e: String| error("LTODO_PACE", e))?;
@@ -301,6 +313,9 @@ impl NodeConfig {
         }
         if let Some(value) = overrides.paired_loop {
             config.paired_loop = value;
+        }
+        if let Some(value) = overrides.tap {
+            config.tap = value;
         }
         if let Some(value) = overrides.spin_margin_us {
             config.spin_margin_us = value;
@@ -528,6 +543,18 @@ mod tests {
         assert!(config.paired_loop, "the flag wins over the environment");
         let err = from_env(&[("LTODO_PAIRED_LOOP", "maybe")]).unwrap_err();
         assert_eq!(err.source_name, "LTODO_PAIRED_LOOP");
+    }
+
+    #[test]
+    fn the_tap_is_on_by_default_and_can_be_turned_off() {
+        assert!(from_env(&[]).unwrap().tap);
+        assert!(!from_env(&[("LTODO_TAP", "off")]).unwrap().tap);
+        let flags = Overrides {
+            tap: Some(false),
+            ..Overrides::default()
+        };
+        assert!(!NodeConfig::resolve(env(&[("LTODO_TAP", "1")]), &flags).unwrap().tap);
+        assert_eq!(from_env(&[("LTODO_TAP", "2")]).unwrap_err().source_name, "LTODO_TAP");
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //! | `ltodo/executor/gripper` | publisher | `GripperCommand`, in stream order with the setpoints |
 //! | `ltodo/status/executor/<instance>` | queryable | `StatusRequest` -> `ServiceStatus` |
 //! | `ltodo/alive/executor/<instance>` | liveliness token | - |
+//! | `ltodo/tap/executor/<instance>` | publisher (unless `--tap false`) | `QueryExchange`: each answered command with its ack, after the ack left |
 //! | `ltodo/sim/clock` | subscriber, lockstep pace only | `SimClock`: what the simulator has taken |
 //!
 //! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
@@ -384,6 +385,39 @@ struct CommandContext {
     interrupt: Arc<Interrupt>,
     jobs: Sender<Motion>,
     encoding: Encoding,
+    tap: Option<Tap>,
+}
+
+/// The query tap: each answered command, its ack and times, published for recorders after the ack
+/// left. Congestion control `Drop`: a slow recorder loses exchanges (it counts what it misses by
+/// sequence number), it never delays the command thread.
+struct Tap {
+    publisher: Publisher<'static>,
+    instance: String,
+    headers: HeaderSource,
+}
+
+impl Tap {
+    fn publish(&self, key: &str, request: &[u8], ack: &[u8], received_ns: u64, replied_ns: u64) {
+        let mut header = self.headers.next();
+        header.stamp_ns = replied_ns;
+        let exchange = msgs::QueryExchange {
+            header: Some(header),
+            key: key.to_string(),
+            request_type: msgs::MotionCommand::full_name(),
+            request: request.to_vec(),
+            reply_type: msgs::CommandAck::full_name(),
+            reply: ack.to_vec(),
+            error: String::new(),
+            received_ns,
+            replied_ns,
+            service: registry::EXECUTOR_SERVICE.into(),
+            instance: self.instance.clone(),
+        };
+        if let Err(e) = self.publisher.put(exchange.encode_to_vec()).wait() {
+            tracing::debug!(error = %e, "tap publication failed");
+        }
+    }
 }
 
 fn primitive_of(payload: &[u8]) -> &'static str {
@@ -394,6 +428,7 @@ fn primitive_of(payload: &[u8]) -> &'static str {
 }
 
 fn handle_command(ctx: &CommandContext, query: &Query) {
+    let received_ns = now_ns();
     let payload = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
     let decision = lock(&ctx.supervisor).handle_payload(&payload);
     // An e-stop stops the stream before the ack leaves.
@@ -404,10 +439,12 @@ fn handle_command(ctx: &CommandContext, query: &Query) {
         ctx.interrupt.request(InterruptKind::EStop);
     }
     let ack = decision.ack();
+    let ack_bytes = ack.encode_to_vec();
     let reply = query
-        .reply(query.key_expr().clone(), ack.encode_to_vec())
+        .reply(query.key_expr().clone(), ack_bytes.clone())
         .encoding(ctx.encoding.clone())
         .wait();
+    let replied_ns = now_ns();
     let (code, message) = ack.error.as_ref().map_or((msgs::ErrorCode::Ok, ""), |e| {
         (
             msgs::ErrorCode::try_from(e.code).unwrap_or(msgs::ErrorCode::Internal),
@@ -426,6 +463,14 @@ fn handle_command(ctx: &CommandContext, query: &Query) {
     );
     if let Err(e) = reply {
         tracing::warn!(command_id = ack.command_id, error = %e, "could not reply CommandAck");
+    } else if let Some(tap) = &ctx.tap {
+        tap.publish(
+            registry::KEY_COMMAND,
+            &payload,
+            &ack_bytes,
+            received_ns,
+            replied_ns,
+        );
     }
     match decision {
         Decision::Start { motion, .. } => {
@@ -644,6 +689,22 @@ pub fn run(
             .map_err(|e| anyhow!("cannot declare queryable {status_key}: {e}"))?
     };
 
+    let tap = if config.tap {
+        let key = registry::resolve_key(registry::KEY_TAP, service, instance);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(protobuf_encoding::<msgs::QueryExchange>())
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow!("cannot declare publisher {key}: {e}"))?;
+        Some(Tap {
+            publisher,
+            instance: instance.to_string(),
+            headers: HeaderSource::default(),
+        })
+    } else {
+        None
+    };
     let command_queryable = session
         .declare_queryable(registry::KEY_COMMAND)
         .wait()
@@ -656,6 +717,7 @@ pub fn run(
             interrupt: interrupt.clone(),
             jobs: job_tx,
             encoding: protobuf_encoding::<msgs::CommandAck>(),
+            tap,
         };
         std::thread::Builder::new()
             .name("commands".into())
@@ -672,7 +734,8 @@ pub fn run(
                         }
                     }
                 }
-                // Dropping `ctx` closes the job channel, which ends the streaming thread.
+                // Dropping `ctx` closes the job channel, which ends the streaming thread (and
+                // undeclares the tap publisher).
                 command_queryable
             })
             .context("cannot start the command thread")?

@@ -246,6 +246,8 @@ pub const KEY_GRIPPER: &str = "ltodo/executor/gripper";
 pub const KEY_STATUS: &str = "ltodo/status/{service}/{instance}";
 /// Key template of every process's liveliness token.
 pub const KEY_ALIVE: &str = "ltodo/alive/{service}/{instance}";
+/// Key template of the query tap: every answered command, published after its reply for recorders.
+pub const KEY_TAP: &str = "ltodo/tap/{service}/{instance}";
 /// Key of the simulator's clock, the flow control of the lockstep pace (subscribed to only then).
 pub const KEY_SIM_CLOCK: &str = "ltodo/sim/clock";
 
@@ -261,6 +263,7 @@ pub fn executor_declarations() -> Vec<Declaration> {
         Declaration::publisher::<msgs::GripperCommand>(KEY_GRIPPER),
         Declaration::queryable::<msgs::StatusRequest, msgs::ServiceStatus>(KEY_STATUS),
         Declaration::liveliness(KEY_ALIVE),
+        Declaration::publisher::<msgs::QueryExchange>(KEY_TAP),
         Declaration::subscriber::<msgs::SimClock>(KEY_SIM_CLOCK),
     ]
 }

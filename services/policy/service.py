@@ -7,7 +7,10 @@ runs it, publishes every decision on ``ltodo/policy/decision`` and the episode's
 ground truth and never loads scenarios: whoever runs the episode (``ltodo episode``,
 ``ltodo experiment``) sets the scene up and scores it.
 
-One episode at a time: a request while one runs is answered ``ERROR_CODE_BUSY``.
+One episode at a time: a request while one runs is answered ``ERROR_CODE_BUSY``. The first
+status of an episode (``RUNNING``, no action yet) is published before the policy looks at
+anything and carries the request (task, scenario, seed, max_actions) in its details: a recorder
+starts the episode's file on it.
 """
 
 from __future__ import annotations
@@ -131,6 +134,19 @@ class PolicyService(Service):
                 log=BusDecisionLog(self.decision_pub, self.status_pub, status, clock=time.time_ns),
             )
             log.info("episode %d: task %s, seed %d", status.episode_id, task, request.seed)
+            started = policy_pb2.EpisodeStatus()
+            started.CopyFrom(status)
+            started.header.stamp_ns = time.time_ns()
+            started.details.extend(
+                common_pb2.KeyValue(key=k, value=str(v))
+                for k, v in (
+                    ("task", task),
+                    ("scenario", request.scenario),
+                    ("seed", request.seed),
+                    ("max_actions", request.max_actions),
+                )
+            )
+            self.status_pub.put(started)
             try:
                 report = policy.run(ports, spec)
             except PortError as exc:

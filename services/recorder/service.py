@@ -1,8 +1,13 @@
-"""Recorder: every message published on a registry key goes into an MCAP file.
+"""Recorder: everything the system exchanges goes into MCAP files, one per episode.
 
-Channels are named by key expression and carry the protobuf schema (a FileDescriptorSet), so the
-files open in Foxglove and replay in tests. Log time is the receive time; publish time is the
-message header's stamp when it has one.
+It subscribes to every published key of the registry and to the query taps
+(``ltodo/tap/<service>/<instance>``, where each process reports the queries it answered: camera
+frames, traces, topology answers, acks), and hands each message to a
+:class:`~services.recorder.writer.RecordingWriter`, which never blocks the bus (a bounded queue,
+one writer thread; what does not fit is dropped and counted by key). The file layout is described
+in :mod:`services.recorder.mcap_file`; :mod:`services.recorder.reader` reads it back.
+
+The recorder does not tap its own queries (its status) and does not record its own status.
 """
 
 from __future__ import annotations
@@ -10,13 +15,10 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
-import time
-from datetime import UTC, datetime
 from pathlib import Path
 
-from google.protobuf.message import Message
-from mcap_protobuf.writer import Writer
-
+from services.recorder.writer import RecordingWriter
+from services.runtime.bus import TAP_KEY
 from services.runtime.config import RuntimeConfig, setting
 from services.runtime.node import Service, ServiceContext
 from services.runtime.node import main as run_main
@@ -25,6 +27,7 @@ from services.runtime.registry import Declaration, Registry
 log = logging.getLogger(__name__)
 
 STATUS_KEY = "ltodo/recorder/status"
+TAP_SUBSCRIPTION = "ltodo/tap/*/*"
 
 
 @dataclasses.dataclass
@@ -33,84 +36,75 @@ class RecorderConfig(RuntimeConfig):
 
     out_dir: str = setting("recordings", "directory of the MCAP files")
     status_period: float = setting(1.0, "seconds between RecordingStatus messages")
+    compression: str = setting("zstd", "MCAP chunk compression: zstd, lz4 or none")
+    foxglove: bool = setting(True, "also write frames and traces in Foxglove's schemas (PNG, annotations)")
+    queue_items: int = setting(1024, "messages waiting for the writer at most; beyond, new ones are dropped")
+    queue_mb: float = setting(
+        256.0, "payload waiting for the writer at most, MiB; beyond, new ones are dropped"
+    )
 
 
 def recorded_keys(registry: Registry) -> list[str]:
-    """Every published key of the registry except the recorder's own status."""
-    return [e.key for e in registry.entries if e.kind == "publisher" and e.key != STATUS_KEY]
-
-
-class McapSink:
-    """Thread-safe MCAP writer of protobuf messages."""
-
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self._file = open(path, "wb")  # noqa: SIM115  (closed in close())
-        self._writer = Writer(self._file)
-        self._lock = threading.Lock()
-        self.messages = 0
-        self.bytes = 0
-
-    def write(self, topic: str, msg: Message, log_time: int | None = None) -> None:
-        """Append one message; publish time is its header stamp when present."""
-        log_time = log_time or time.time_ns()
-        publish = log_time
-        if "header" in msg.DESCRIPTOR.fields_by_name and msg.header.stamp_ns:
-            publish = msg.header.stamp_ns
-        with self._lock:
-            self._writer.write_message(topic, msg, log_time=log_time, publish_time=publish)
-            self.messages += 1
-            self.bytes += msg.ByteSize()
-
-    def close(self) -> None:
-        """Write the summary section and close the file."""
-        with self._lock:
-            self._writer.finish()
-            self._file.close()
+    """Every published key of the registry except the recorder's own status and the taps (whose
+    exchanges are recorded as requests and replies, not as tap messages)."""
+    return [e.key for e in registry.entries if e.kind == "publisher" and e.key not in (STATUS_KEY, TAP_KEY)]
 
 
 class Recorder(Service):
-    """Subscribes to every published key in the registry."""
+    """Subscribes to every published key in the registry and to every query tap."""
 
     name = "recorder"
     config_class = RecorderConfig
     drain_on_stop = True  # what reached the recorder before SIGTERM goes into the file
+    tap_queries = False  # its own status queries are no part of what it records
     declarations = [
         Declaration(STATUS_KEY, "publisher"),
+        Declaration(TAP_KEY, "subscriber"),
         *[Declaration(k, "subscriber") for k in recorded_keys(Registry.load())],
     ]
     capabilities = ["mcap"]
 
     def run(self, ctx: ServiceContext) -> None:
         cfg: RecorderConfig = ctx.cfg  # type: ignore[assignment]
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        self.sink = McapSink(Path(cfg.out_dir) / f"ltodo-{stamp}-{ctx.instance}.mcap")
-        ctx.details["path"] = str(self.sink.path)
+        if cfg.queue_items < 1 or cfg.queue_mb <= 0:
+            raise ValueError("queue_items and queue_mb must be positive")
+        self.writer = RecordingWriter(
+            Path(cfg.out_dir),
+            ctx.instance,
+            compression=cfg.compression,
+            foxglove=cfg.foxglove,
+            max_items=cfg.queue_items,
+            max_bytes=int(cfg.queue_mb * 1024 * 1024),
+        )
+        ctx.details["path"] = str(self.writer.path)
         for key in recorded_keys(ctx.registry):
-            ctx.subscribe(key, lambda msg, _k, topic=key: self.sink.write(topic, msg))
+            ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))
+        ctx.subscribe(TAP_KEY, lambda msg, _k: self.writer.offer_exchange(msg), concrete_key=TAP_SUBSCRIPTION)
         status = ctx.publisher(STATUS_KEY)
         self._stop = threading.Event()
 
         def report() -> None:
-            from ltodo_msgs import recorder_pb2
-
             while not self._stop.wait(cfg.status_period):
-                status.put(
-                    recorder_pb2.RecordingStatus(
-                        path=str(self.sink.path), messages=self.sink.messages, bytes=self.sink.bytes
-                    )
-                )
+                ctx.details["path"] = str(self.writer.path)
+                status.put(self.writer.status())
 
         self._reporter = threading.Thread(target=report, name="recorder-status", daemon=True)
         self._reporter.start()
-        log.info("recording", extra={"path": str(self.sink.path)})
+        log.info("recording", extra={"path": str(self.writer.path)})
 
     def stop(self) -> None:
         self._stop.set()
         self._reporter.join(2)
-        self.sink.close()
-        log.info("closed recording", extra={"path": str(self.sink.path), "messages": self.sink.messages})
+        files = self.writer.close()
+        log.info(
+            "recorder stopped",
+            extra={
+                "files": [str(p) for p in files],
+                "messages": self.writer.messages_total,
+                "dropped": self.writer.dropped_total,
+                "dropped_by_key": dict(sorted(self.writer.dropped.items())),
+            },
+        )
 
 
 def main() -> int:

@@ -8,10 +8,24 @@ buses, so codecs are exercised either way.
 Handlers run on worker threads owned by the bus, one per declaration, never on Zenoh's network
 threads (blocking those stalls the whole session). One thread per declaration keeps a slow query
 handler from delaying samples that it may itself be waiting for.
+
+Query taps: queries travel point to point, so no subscriber (a recorder) sees a camera frame, a
+trace or an ack. A queryable declared with a :class:`Tap` reports each answered query (request,
+reply or error text, receive and reply times) to it after the reply left; the tap publishes one
+``QueryExchange`` per query on ``ltodo/tap/<service>/<instance>``. On Zenoh it does so from a
+thread of its own, fed through a bounded queue that drops (and counts) when full, and only while
+some subscriber listens, so the answering path never waits for it; a recorder finds what it lost
+from gaps in the exchanges' sequence numbers.
+
+Why the tap publisher blocks (its own thread only) at background priority instead of dropping:
+measured on loopback, a burst of ten 5 MB publications (a capture or trace exchange is 2.5 to 8 MB)
+with congestion control ``DROP`` at data priority delivered 4 of 10; ``BLOCK`` delivered all 10,
+and at ``BACKGROUND`` priority the session's replies and samples (data priority) are sent first.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import queue
 import threading
@@ -29,6 +43,9 @@ log = logging.getLogger(__name__)
 
 QueryHandler = Callable[[Message], Message]
 Callback = Callable[[Message, str], None]
+
+TAP_KEY = "ltodo/tap/{service}/{instance}"
+"""Registry key template of the query taps (see :class:`Tap`)."""
 
 
 class BusError(RuntimeError):
@@ -62,6 +79,111 @@ class Publisher(ABC):
         """Publish one message."""
 
 
+class Tap:
+    """Reports every query a process answered, as ``QueryExchange`` messages on its tap key.
+
+    ``put`` sends one encoded exchange (the bus supplies it: a background-priority Zenoh
+    publisher, or the fake bus's delivery). ``listening`` says whether anybody subscribes; while
+    nobody does, the exchange is not even built (a capture reply is megabytes). ``threaded`` taps
+    hand exchanges to their own thread through a queue of ``capacity`` entries and drop (and count)
+    what does not fit,
+    so :meth:`record` never blocks the queryable's worker; unthreaded taps publish at once (the
+    synchronous fake bus, whose tests read the exchange right after the query).
+
+    Every recorded exchange takes the next sequence number (the header's ``seq``) before it may be
+    dropped, so a subscriber counts every loss from the gaps."""
+
+    def __init__(
+        self,
+        service: str,
+        instance: str,
+        put: Callable[[bytes], None],
+        listening: Callable[[], bool] = lambda: True,
+        threaded: bool = False,
+        capacity: int = 64,
+    ) -> None:
+        self.service, self.instance = service, instance
+        self.key = TAP_KEY.format(service=service, instance=instance)
+        self._put, self._listening = put, listening
+        self._seq = itertools.count()
+        self.published = 0
+        self.dropped = 0
+        self._queue: queue.Queue[tuple | None] | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._queue = queue.Queue(maxsize=capacity)
+            self._thread = threading.Thread(target=self._loop, name=f"tap:{service}", daemon=True)
+            self._thread.start()
+
+    def record(
+        self,
+        key: str,
+        request_type: str,
+        request: bytes,
+        reply_type: str,
+        reply: bytes,
+        error: str,
+        received_ns: int,
+        replied_ns: int,
+    ) -> None:
+        """Report one answered query (``reply`` empty and ``error`` set for an error reply)."""
+        seq = next(self._seq)
+        if not self._listening():
+            return
+        item = (seq, key, request_type, request, reply_type, reply, error, received_ns, replied_ns)
+        if self._queue is None:
+            self._publish(item)
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def _publish(self, item: tuple) -> None:
+        from ltodo_msgs import common_pb2, recorder_pb2
+
+        seq, key, request_type, request, reply_type, reply, error, received_ns, replied_ns = item
+        msg = recorder_pb2.QueryExchange(
+            header=common_pb2.Header(stamp_ns=replied_ns, seq=seq),
+            key=key,
+            request_type=request_type,
+            request=request,
+            reply_type=reply_type,
+            reply=reply,
+            error=error,
+            received_ns=received_ns,
+            replied_ns=replied_ns,
+            service=self.service,
+            instance=self.instance,
+        )
+        try:
+            self._put(msg.SerializeToString())
+            self.published += 1
+        except Exception:  # a closing session: the exchange is lost, the service goes on
+            self.dropped += 1
+            log.debug("tap publication failed", exc_info=True)
+
+    def _loop(self) -> None:
+        assert self._queue is not None
+        while (item := self._queue.get()) is not None:
+            self._publish(item)
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Publish what is queued (for at most ``timeout`` seconds), then stop. Idempotent."""
+        if self._thread is None or self._queue is None:
+            return
+        thread, self._thread = self._thread, None
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self._queue.put(None, timeout=0.05)
+                break
+            except queue.Full:
+                if time.monotonic() > deadline:
+                    break
+        thread.join(max(0.0, deadline - time.monotonic()))
+
+
 class Bus(ABC):
     """Typed bus operations. Declarations live until :meth:`close`."""
 
@@ -77,12 +199,22 @@ class Bus(ABC):
 
     @abstractmethod
     def queryable(
-        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+        self,
+        key: str,
+        req_type: type[Message],
+        reply_type: type[Message],
+        handler: QueryHandler,
+        tap: Tap | None = None,
     ) -> None:
         """Answer queries on ``key`` with ``handler(request)``.
 
         An undecodable request gets an error reply naming the expected type; the handler is not
-        called. An exception in the handler becomes an error reply too."""
+        called. An exception in the handler becomes an error reply too. With a ``tap``, every
+        answered query (error replies included) is reported to it after the reply left."""
+
+    @abstractmethod
+    def tap(self, service: str, instance: str) -> Tap:
+        """A tap publishing on ``ltodo/tap/<service>/<instance>``, closed with the bus."""
 
     @abstractmethod
     def query(
@@ -188,6 +320,7 @@ class ZenohBus(Bus):
         self._declared: list[Any] = []
         self._handlers: list[Any] = []  # subscribers and queryables, undeclared first on quiesce
         self._workers: list[_Worker] = []
+        self._taps: list[Tap] = []
         self._quiesced = False
         self._closed = False
         self._lock = threading.Lock()
@@ -234,29 +367,45 @@ class ZenohBus(Bus):
         self._handlers.append(self.session.declare_subscriber(key, on_sample))
 
     def queryable(
-        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+        self,
+        key: str,
+        req_type: type[Message],
+        reply_type: type[Message],
+        handler: QueryHandler,
+        tap: Tap | None = None,
     ) -> None:
         encoding = encoding_of(reply_type)
         worker = self._new_worker(key)
+        req_name, reply_name = req_type.DESCRIPTOR.full_name, reply_type.DESCRIPTOR.full_name
 
         def on_query(query: Any) -> None:
+            received_ns = time.time_ns()
+
             def job() -> None:
+                payload, data, error = b"", b"", ""
                 try:
                     payload = query.payload.to_bytes() if query.payload is not None else b""
                     try:
                         request = decode(req_type, payload)
                     except MalformedMessage as exc:
-                        query.reply_err(str(exc))
+                        error = str(exc)
+                        query.reply_err(error)
                         return
                     try:
                         reply = handler(request)
                     except Exception as exc:
                         log.exception("handler of %s failed", key)
-                        query.reply_err(f"{type(exc).__name__}: {exc}")
+                        error = f"{type(exc).__name__}: {exc}"
+                        query.reply_err(error)
                         return
-                    query.reply(query.key_expr, reply.SerializeToString(), encoding=encoding)
+                    data = reply.SerializeToString()
+                    query.reply(query.key_expr, data, encoding=encoding)
                 finally:
                     query.drop()  # finalise now: Python finalisers are not prompt
+                    if tap is not None:  # after the reply left: the querier never waits for it
+                        tap.record(
+                            key, req_name, payload, reply_name, data, error, received_ns, time.time_ns()
+                        )
 
             worker.submit(job)
 
@@ -292,6 +441,29 @@ class ZenohBus(Bus):
             raise BusError(f"no reply on {key} within {timeout} s")
         return replies
 
+    def tap(self, service: str, instance: str) -> Tap:
+        from ltodo_msgs import recorder_pb2
+
+        zenoh = self._zenoh
+        key = TAP_KEY.format(service=service, instance=instance)
+        pub = self.session.declare_publisher(
+            key,
+            encoding=encoding_of(recorder_pb2.QueryExchange),
+            congestion_control=zenoh.CongestionControl.BLOCK,  # blocks the tap's thread only
+            priority=zenoh.Priority.BACKGROUND,  # behind replies and samples on the link
+        )
+        self._declared.append(pub)
+
+        def listening() -> bool:
+            try:
+                return bool(pub.matching_status.matching)
+            except Exception:  # session closing: nobody to tell
+                return False
+
+        tap = Tap(service, instance, pub.put, listening, threaded=True)
+        self._taps.append(tap)
+        return tap
+
     def liveliness_token(self, key: str) -> None:
         self._declared.append(self.session.liveliness().declare_token(key))
 
@@ -324,6 +496,8 @@ class ZenohBus(Bus):
         for worker in self._workers:
             if not worker.join(deadline - time.monotonic()):
                 log.warning("shutting down: the handler on %s is still running", worker.name)
+        for tap in self._taps:  # the handlers are done: what they tapped goes out, briefly
+            tap.close(timeout=max(0.1, min(2.0, deadline - time.monotonic())))
 
     def close(self) -> None:
         self.quiesce()
@@ -380,16 +554,35 @@ class FakeBus(Bus):
         self.subscribers.append((key, msg_type, callback))
 
     def queryable(
-        self, key: str, req_type: type[Message], reply_type: type[Message], handler: QueryHandler
+        self,
+        key: str,
+        req_type: type[Message],
+        reply_type: type[Message],
+        handler: QueryHandler,
+        tap: Tap | None = None,
     ) -> None:
         self._check_open()
+        req_name, reply_name = req_type.DESCRIPTOR.full_name, reply_type.DESCRIPTOR.full_name
 
-        def raw(payload: bytes) -> bytes:
+        def answer(payload: bytes) -> bytes:
             request = decode(req_type, payload)
             reply = handler(request)
             if not isinstance(reply, reply_type):
                 raise TypeError(f"{key} replies {reply_type.__name__}, not {type(reply).__name__}")
             return reply.SerializeToString()
+
+        def raw(payload: bytes) -> bytes:
+            received_ns = time.time_ns()
+            try:
+                data = answer(payload)
+            except Exception as exc:
+                if tap is not None:
+                    error = str(exc) if isinstance(exc, MalformedMessage) else f"{type(exc).__name__}: {exc}"
+                    tap.record(key, req_name, payload, reply_name, b"", error, received_ns, time.time_ns())
+                raise
+            if tap is not None:
+                tap.record(key, req_name, payload, reply_name, data, "", received_ns, time.time_ns())
+            return data
 
         self.queryables.append((key, req_type, raw))  # type: ignore[arg-type]
 
@@ -418,6 +611,10 @@ class FakeBus(Bus):
         if not replies:
             raise BusError(f"no reply on {key}")
         return replies if all_replies else replies[:1]
+
+    def tap(self, service: str, instance: str) -> Tap:
+        key = TAP_KEY.format(service=service, instance=instance)
+        return Tap(service, instance, lambda data: self.deliver(key, data))
 
     def liveliness_token(self, key: str) -> None:
         self._check_open()

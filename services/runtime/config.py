@@ -48,6 +48,11 @@ class RuntimeConfig:
     mode: str = setting("client", "Zenoh mode: client (of a router, the default), peer or router")
     instance: str = setting("", "unique instance name (default: <service>-<host>-<pid>)")
     registry: str = setting("", "path of the key registry (default: proto/registry.json)")
+    tap: bool = setting(
+        True,
+        "publish every answered query on ltodo/tap/<service>/<instance> for recorders "
+        "(after the reply, dropped under congestion; false: off)",
+    )
     log_level: str = setting("info", "debug, info, warning or error")
     log_format: str = setting("json", "json (one object per line) or text")
 

@@ -22,7 +22,7 @@ from typing import ClassVar
 from google.protobuf.message import Message
 
 from ltodo_msgs import common_pb2, health_pb2, message_class
-from services.runtime.bus import Bus, Publisher, QueryHandler, ZenohBus
+from services.runtime.bus import TAP_KEY, Bus, Publisher, QueryHandler, Tap, ZenohBus
 from services.runtime.config import ConfigError, RuntimeConfig, load_config
 from services.runtime.logs import setup_logging
 from services.runtime.registry import Declaration, Registry, RegistryError
@@ -44,6 +44,7 @@ BASE_DECLARATIONS = [
         request="ltodo_msgs.StatusRequest",
         reply="ltodo_msgs.ServiceStatus",
     ),
+    Declaration(TAP_KEY, "publisher", message="ltodo_msgs.QueryExchange"),
 ]
 
 
@@ -66,26 +67,36 @@ class ServiceContext:
         self.started = time.monotonic()
         self.state = health_pb2.SERVICE_STATE_STARTING
         self.details: dict[str, str] = {}
-        self._declared = {d.key: d for d in [*BASE_DECLARATIONS, *service.declarations]}
+        self._declared: dict[str, list[Declaration]] = {}
+        for d in [*BASE_DECLARATIONS, *service.declarations]:
+            self._declared.setdefault(d.key, []).append(d)
+        #: Where this service's queryables report what they answered (None: tapping is off).
+        self.tap: Tap | None = None
+        if cfg.tap and service.tap_queries:
+            self.tap = bus.tap(service.name, instance)
 
     def _declaration(self, key: str, kinds: set[str]) -> Declaration:
-        decl = self._declared.get(key)
-        if decl is None or decl.kind not in kinds:
-            raise RegistryError(f"{self.service.name} did not declare {key!r} as {'/'.join(sorted(kinds))}")
-        return decl
+        for decl in self._declared.get(key, []):
+            if decl.kind in kinds:
+                return decl
+        raise RegistryError(f"{self.service.name} did not declare {key!r} as {'/'.join(sorted(kinds))}")
 
     def publisher(self, key: str) -> Publisher:
         """A publisher on a declared key, typed by the registry."""
         self._declaration(key, {"publisher"})
         return self.bus.publisher(key, message_class(self.registry.entry(key).message))
 
-    def subscribe(self, key: str, callback) -> None:
-        """Subscribe to a declared key, typed by the registry."""
+    def subscribe(self, key: str, callback, concrete_key: str | None = None) -> None:
+        """Subscribe to a declared key, typed by the registry (``concrete_key``: the expression
+        actually subscribed, e.g. ``ltodo/tap/*/*`` for the template ``ltodo/tap/{service}/{instance}``)."""
         self._declaration(key, {"subscriber"})
-        self.bus.subscribe(key, message_class(self.registry.entry(key).message), callback)
+        self.bus.subscribe(concrete_key or key, message_class(self.registry.entry(key).message), callback)
 
-    def queryable(self, key: str, handler: QueryHandler, concrete_key: str | None = None) -> None:
-        """Serve a declared queryable key."""
+    def queryable(
+        self, key: str, handler: QueryHandler, concrete_key: str | None = None, tap: bool = True
+    ) -> None:
+        """Serve a declared queryable key; its answers are tapped unless tapping is off (the
+        service's config, or ``tap=False``: health queries, which are no part of an episode)."""
         self._declaration(key, {"queryable"})
         entry = self.registry.entry(key)
         self.bus.queryable(
@@ -93,6 +104,7 @@ class ServiceContext:
             message_class(entry.request),
             message_class(entry.reply),
             handler,
+            tap=self.tap if tap else None,
         )
 
     def query(self, key: str, request: Message, timeout: float = 5.0) -> Message:
@@ -100,6 +112,16 @@ class ServiceContext:
         self._declaration(key, {"querier"})
         entry = self.registry.entry(key)
         return self.bus.query(key, request, message_class(entry.reply), timeout=timeout)[0]
+
+    def _details(self) -> dict[str, str]:
+        if self.tap is None:
+            return self.details
+        # what the tap sent and lost: the losses after a recorder's last exchange show only here
+        return {
+            **self.details,
+            "tap_published": str(self.tap.published),
+            "tap_dropped": str(self.tap.dropped),
+        }
 
     def status(self, _request: Message | None = None) -> health_pb2.ServiceStatus:
         """This process's health, as answered on its status key."""
@@ -111,7 +133,7 @@ class ServiceContext:
             uptime=time.monotonic() - self.started,
             pid=os.getpid(),
             capabilities=list(self.service.capabilities),
-            details=[common_pb2.KeyValue(key=k, value=v) for k, v in sorted(self.details.items())],
+            details=[common_pb2.KeyValue(key=k, value=v) for k, v in sorted(self._details().items())],
             registry_digest=self.registry.digest,
         )
 
@@ -126,6 +148,9 @@ class Service(ABC):
     #: At shutdown, run the samples and queries already queued (a recorder writes its backlog)
     #: instead of dropping them (everything else: a stale backlog must not act after SIGTERM).
     drain_on_stop: ClassVar[bool] = False
+    #: Publish what its queryables answer on ``ltodo/tap/<service>/<instance>`` (when the config's
+    #: ``tap`` is on). Off for the recorder: its own traffic is no part of what it records.
+    tap_queries: ClassVar[bool] = True
 
     @abstractmethod
     def run(self, ctx: ServiceContext) -> None:
@@ -145,7 +170,7 @@ def start(service: Service, cfg: RuntimeConfig, bus: Bus, registry: Registry) ->
     instance = cfg.instance or default_instance(service.name)
     ctx = ServiceContext(service, cfg, bus, registry, instance)
     fill = {"service": service.name, "instance": instance}
-    ctx.queryable(STATUS_KEY, ctx.status, concrete_key=STATUS_KEY.format(**fill))
+    ctx.queryable(STATUS_KEY, ctx.status, concrete_key=STATUS_KEY.format(**fill), tap=False)
     service.run(ctx)
     ctx.state = health_pb2.SERVICE_STATE_READY
     bus.liveliness_token(ALIVE_KEY.format(**fill))
