@@ -9,7 +9,7 @@ ltodo router             a Zenoh router (what `ltodo up` runs first)
 ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology FILE.json|- [--json]   crossings, cancellation, knots, exact knot type (- reads stdin)
-ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
+ltodo trace IMAGE [--start X,Y] [--json] [--overlay OUT.png]       trace a cable
 ltodo data make --kind synth|sim ...   training data;  ltodo train tracer ...   train the tracer
 """
 
@@ -290,7 +290,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 DELEGATED = {
     "sim": ("simulator datasets and pictures: dataset | view | tiers", "services.simulator.cli", "main"),
     "trace": (
-        "trace cables in an RGB PNG (--json output pipes to topology -)",
+        "trace cables in an image file (--json output pipes to topology -)",
         "services.perception.cli",
         "main",
     ),

@@ -10,9 +10,9 @@ import sys
 
 import pytest
 
+from ltodo import image_io
 from ltodo.perception.synth import SynthParams, render
 from services import cli
-from services.simulator import png
 from services.topology.cli import report_state, state_from_traces
 from tests.conftest import REPO
 
@@ -67,7 +67,7 @@ def looped_image(tmp_path_factory):
     )
     scene = render(3, params)
     path = tmp_path_factory.mktemp("pipe") / "scene.png"
-    png.write(path, scene.rgb)
+    image_io.write(path, scene.rgb)
     return path, scene.cables[0].pixels[0]
 
 

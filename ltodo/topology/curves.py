@@ -22,6 +22,7 @@ closed above).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def _params(n: int) -> np.ndarray:
@@ -133,16 +134,10 @@ def rotation_z(angle: float) -> np.ndarray:
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random 3-D rotation (a random view direction)."""
-    q = rng.standard_normal(4)
-    a, b, c, d = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
-            [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
-            [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
-        ]
-    )
+    """A uniformly random 3-D rotation (a random view direction): a normalised Gaussian quaternion
+    ``(w, x, y, z)`` drawn from ``rng`` (four normals, so seeded views stay what they were)."""
+    w, x, y, z = rng.standard_normal(4)
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
 def resample(points: np.ndarray, n: int, closed: bool) -> np.ndarray:

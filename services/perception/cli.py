@@ -4,7 +4,7 @@ ltodo data make --kind synth|sim --n N --seed S --out DIR     training samples (
 ltodo train tracer --out models/tracer --seed 0 ...           train the learned tracer (``train_main``)
 ltodo train endpoints --out models/endpoints --seed 0 ...     train the learned endpoint detector
 ltodo train classifier --out models/classifier --seed 0 ...   train the over/under classifier
-ltodo trace IMAGE.png [--start X,Y] [--tracer analytic|learned] [--json] [--overlay OUT.png]  (``main``)
+ltodo trace IMAGE [--start X,Y] [--tracer analytic|learned] [--json] [--overlay OUT.png]  (``main``)
 
 Synthetic samples use the simulator's layout (``DIR/index.json``, ``DIR/NNNNNN/rgb.png`` and
 ``truth.json`` with ordered ``pixels`` per cable, endpoints and crossings; ``services/simulator/
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.simulator import png
+from ltodo import image_io
 
 SIM_TRAIN_TIERS = (
     "loops",
@@ -50,7 +50,7 @@ def write_synth(n: int, seed: int, out: str | Path, width: int = 1032, height: i
         sample = render(seed + k, SynthParams(width=width, height=height))
         d = out / f"{k:06d}"
         d.mkdir(exist_ok=True)
-        png.write(d / "rgb.png", sample.rgb)
+        image_io.write(d / "rgb.png", sample.rgb)
         (d / "truth.json").write_text(json.dumps(to_json(sample), separators=(",", ":")))
         names.append(d.name)
     index = {"format": "ltodo-synth-dataset/1", "scenario": "synth", "seed": seed, "n": n, "samples": names}
@@ -63,7 +63,7 @@ def read_dataset(path: str | Path) -> list[tuple[np.ndarray, dict]]:
     path = Path(path)
     index = json.loads((path / "index.json").read_text())
     return [
-        (png.read(path / s / "rgb.png"), json.loads((path / s / "truth.json").read_text()))
+        (image_io.read_rgb(path / s / "rgb.png"), json.loads((path / s / "truth.json").read_text()))
         for s in index["samples"]
     ]
 
@@ -220,30 +220,51 @@ def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
 
 
 def overlay(rgb: np.ndarray, paths: list[np.ndarray], endpoints: np.ndarray | None = None) -> np.ndarray:
-    """A copy of ``rgb`` with each path drawn (3 px lines, one colour per path) and endpoints boxed."""
-    img = rgb.copy()
-    h, w = img.shape[:2]
-    colours = [(255, 0, 255), (0, 255, 255), (255, 255, 0), (0, 255, 0), (255, 128, 0)]
-    for i, path in enumerate(paths):
-        col = colours[i % len(colours)]
-        for a, b in zip(path[:-1], path[1:], strict=True):
-            n = int(np.linalg.norm(b - a)) + 1
-            for t in np.linspace(0, 1, n + 1):
-                x, y = np.rint(a + t * (b - a)).astype(int)
-                img[max(0, y - 1) : min(h, y + 2), max(0, x - 1) : min(w, x + 2)] = col
-        for x, y in np.rint(path).astype(int):
-            img[max(0, y - 3) : min(h, y + 4), max(0, x - 3) : min(w, x + 4)] = (255, 255, 255)
-    for x, y in np.rint(endpoints if endpoints is not None else np.zeros((0, 2))).astype(int):
-        img[max(0, y - 6) : min(h, y + 7), max(0, x - 6) : min(w, x + 7)][[0, -1], :] = (255, 0, 0)
-        img[max(0, y - 6) : min(h, y + 7), max(0, x - 6) : min(w, x + 7)][:, [0, -1]] = (255, 0, 0)
-    return img
+    """A copy of ``rgb`` with each path coloured from start to end and the endpoints boxed
+    (``ltodo.viz.overlay``)."""
+    from ltodo.viz.overlay import Scene, draw
+
+    return draw(rgb, Scene(traces=list(paths), endpoints=endpoints))
+
+
+# The smallest image side the tracers take (``ltodo.perception.mask.check_rgb``), and the smallest
+# in which endpoints can be detected (the endpoint detector works on a 1/4-size image that must itself
+# pass that check). tests/perception/test_cli.py pins both against trace_image.
+MIN_SIDE = 16
+MIN_SIDE_ENDPOINTS = 64
+
+
+def _check_size(name: str, rgb: np.ndarray, starts_given: bool) -> None:
+    """ValueError naming the file when the image is too small for what was asked."""
+    h, w = rgb.shape[:2]
+    if min(h, w) < MIN_SIDE:
+        raise ValueError(f"{name}: {w} x {h} pixels is too small to trace (at least {MIN_SIDE} x {MIN_SIDE})")
+    if not starts_given and min(h, w) < MIN_SIDE_ENDPOINTS:
+        raise ValueError(
+            f"{name}: {w} x {h} pixels is too small to detect endpoints in (at least "
+            f"{MIN_SIDE_ENDPOINTS} x {MIN_SIDE_ENDPOINTS}); give --start X,Y"
+        )
+
+
+def _start_pixel(text: str) -> tuple[float, float]:
+    """``"X,Y"`` as a pixel; ValueError naming the option otherwise."""
+    x, sep, y = text.partition(",")
+    try:
+        if not sep:
+            raise ValueError
+        return float(x), float(y)
+    except ValueError:
+        raise ValueError(f"--start {text!r}: expected X,Y in pixels (e.g. 120,340)") from None
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``ltodo trace IMAGE.png [--start X,Y ...] [--tracer analytic|learned] [--json] [--overlay OUT]``."""
+    """``ltodo trace IMAGE [--start X,Y ...] [--tracer analytic|learned] [--json] [--overlay OUT]``."""
     from ltodo.perception.pipeline import TRACERS, StartOffCable, trace_image
 
-    parser = argparse.ArgumentParser(prog="ltodo trace", description="trace the cables of an RGB PNG")
+    parser = argparse.ArgumentParser(
+        prog="ltodo trace",
+        description="trace the cables of an image (any format OpenCV reads: PNG, JPEG, BMP, TIFF, WebP...)",
+    )
     parser.add_argument("image")
     parser.add_argument(
         "--start",
@@ -257,16 +278,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--json", action="store_true", help="print the traces as JSON")
-    parser.add_argument("--overlay", default=None, help="write the image with the traces drawn to this PNG")
+    parser.add_argument(
+        "--overlay", default=None, help="write the image with the traces drawn to this file (.png or .jpg)"
+    )
     args = parser.parse_args(argv)
     try:
-        rgb = png.read(args.image)
-        if rgb.ndim != 3:
-            raise ValueError(f"{args.image}: expected an RGB PNG, got shape {rgb.shape}")
-        starts = []
-        for s in args.start:
-            x, _, y = s.partition(",")
-            starts.append((float(x), float(y)))
+        rgb = image_io.read_rgb(args.image)
+        if args.overlay:
+            image_io.write_format(args.overlay)  # an unusable --overlay name fails before tracing
+        starts = [_start_pixel(s) for s in args.start]
+        _check_size(args.image, rgb, bool(starts))
         t0 = time.monotonic()
         out = trace_image(
             rgb, starts or None, tracer=args.tracer, max_steps=args.max_steps, weights=args.weights
@@ -304,5 +325,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{t.length:.0f} px, {t.termination.name}, min confidence {t.confidence.min():.2f}"
             )
     if args.overlay:
-        png.write(args.overlay, overlay(rgb, [t.path for t in out.traces], out.endpoints))
+        try:
+            image_io.write(args.overlay, overlay(rgb, [t.path for t in out.traces], out.endpoints))
+        except (OSError, ValueError) as exc:
+            print(f"ltodo trace: --overlay {args.overlay}: {exc}", file=sys.stderr)
+            return 2
     return 0

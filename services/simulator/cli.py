@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.simulator import png
+from ltodo import image_io
 
 DATASET_FORMAT = "ltodo-sim-dataset/1"
 
@@ -65,9 +65,9 @@ def dataset(scenario: str, n: int, seed: int, out: str | Path, width: int = 1032
             name = f"{k:06d}"
             d = out / name
             d.mkdir(exist_ok=True)
-            png.write(d / "rgb.png", frame.rgb)
-            png.write(d / "depth.png", _depth_png(frame.depth, world.camera.far))
-            png.write(d / "seg.png", _seg_png(frame.segmentation))
+            image_io.write(d / "rgb.png", frame.rgb)
+            image_io.write(d / "depth.png", _depth_png(frame.depth, world.camera.far))
+            image_io.write(d / "seg.png", _seg_png(frame.segmentation))
             record = truth.to_json()
             record["table_id"] = world.table
             record["robot_id"] = world.robot.body if world.robot else None
@@ -88,7 +88,7 @@ def view(scenario: str, seed: int, out_png: str | Path, downscale_by: int = 1) -
         frame = world.capture()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    png.write(out, downscale(frame.rgb, downscale_by))
+    image_io.write(out, downscale(frame.rgb, downscale_by))
     return out
 
 

@@ -170,7 +170,7 @@ def state_from_traces(
     """The cable state of trace ``cable`` in ``ltodo trace --json`` output: crossings between the
     traces, self-crossings classified over/under on the image (``image``, else the path the
     output names) by the classifier saved at ``classifier`` (default: the shipped weights)."""
-    from services.simulator import png
+    from ltodo import image_io
     from services.topology.service import DEFAULT_CLASSIFIER, load_classifier
 
     traces = parse_traces(data["traces"])
@@ -180,9 +180,9 @@ def state_from_traces(
     if not isinstance(path, str) or not path:
         raise InputError('traces without an image: give --image (ltodo trace --json names it as "image")')
     try:
-        rgb = png.read(path)
+        rgb = image_io.read_rgb(path)
         p_over = load_classifier(classifier or DEFAULT_CLASSIFIER)
-    except OSError as exc:
+    except (OSError, image_io.ImageReadError) as exc:
         raise InputError(str(exc)) from None
     return analyze_traces(traces, p_over, cable=cable, image=rgb)
 

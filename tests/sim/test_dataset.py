@@ -1,27 +1,13 @@
-"""``ltodo sim dataset`` / ``ltodo sim view``: files, formats, reproducibility; the PNG codec."""
+"""``ltodo sim dataset`` / ``ltodo sim view``: files, formats, reproducibility."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
-import pytest
 
-from services.simulator import cli, png
-
-
-def test_png_round_trip(tmp_path):
-    rng = np.random.default_rng(0)
-    for img in (
-        rng.integers(0, 256, (7, 5, 3), dtype=np.uint8),
-        rng.integers(0, 256, (4, 9), dtype=np.uint8),
-        rng.integers(0, 65536, (6, 3), dtype=np.uint16),
-    ):
-        png.write(tmp_path / "x.png", img)
-        out = png.read(tmp_path / "x.png")
-        assert out.dtype == img.dtype and np.array_equal(out, img)
-    with pytest.raises(ValueError):
-        png.encode(np.zeros((0, 4, 3), np.uint8))
+from ltodo import image_io
+from services.simulator import cli
 
 
 def test_dataset_writes_samples(tmp_path):
@@ -30,9 +16,10 @@ def test_dataset_writes_samples(tmp_path):
     assert index["format"] == cli.DATASET_FORMAT and index["samples"] == ["000000", "000001"]
     for k, name in enumerate(index["samples"]):
         d = out / name
-        rgb, depth, seg = png.read(d / "rgb.png"), png.read(d / "depth.png"), png.read(d / "seg.png")
+        rgb = image_io.read_rgb(d / "rgb.png")
+        depth, seg = image_io.read_unchanged(d / "depth.png"), image_io.read_unchanged(d / "seg.png")
         assert rgb.shape == (150, 200, 3) and depth.shape == seg.shape == (150, 200)
-        assert depth.dtype == np.uint16 and 9000 < np.median(depth) < 10100  # 0.1 mm units, ~1 m
+        assert depth.dtype == seg.dtype == np.uint16 and 9000 < np.median(depth) < 10100  # 0.1 mm units, ~1 m
         truth = json.loads((d / "truth.json").read_text())
         assert truth["seed"] == 3 + k and truth["scenario"] == "overhand"
         assert truth["cables"][0]["knot_type"] == "3_1"
@@ -64,6 +51,6 @@ def test_view_and_main(tmp_path, capsys):
         )
         == 0
     )
-    assert png.read(tmp_path / "v.png").shape == (386, 516, 3)
+    assert image_io.read_rgb(tmp_path / "v.png").shape == (386, 516, 3)
     assert cli.main(["view", "--scenario", "nope", "--out", str(tmp_path / "x.png")]) == 2
     assert "unknown scenario" in capsys.readouterr().err

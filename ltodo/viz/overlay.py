@@ -1,0 +1,391 @@
+"""Overlays: traces, endpoints, crossings, knots, grasp points and planned grasps drawn on a frame.
+
+Pure: every function takes an ``(H, W, 3)`` uint8 image and returns a new one; the input is never
+modified. Drawing is OpenCV's (anti-aliased lines, circles, markers, arrows, text), not pixel stamping.
+
+Conventions (the same as :class:`ltodo.perception.trace.TraceResult` and ``ltodo_msgs.TracePoint``):
+
+- a point is ``(x, y)`` in pixels, **x right, y down**, floats allowed (drawn with sub-pixel
+  precision); an image is indexed ``image[y, x]`` (row, column);
+- the image is RGB and every colour here is an ``(r, g, b)`` triple in that order (OpenCV draws
+  channel values as given, so no BGR swap is needed for drawing; only its colour maps are BGR and
+  are converted here);
+- an angle in the image (:class:`PlannedGrasp`) is in radians from +x towards +y: on screen that
+  turns clockwise, because y points down. :func:`grasp_in_image` gets it from a base-frame yaw.
+
+Inputs are plain numpy arrays and the small dataclasses below (not protobuf): the caller converts a
+``ltodo_msgs.Crossing`` to a :class:`CrossingMark`, and so on. Points are checked first: a wrong
+shape or a NaN raises ValueError naming the input, and nothing is drawn.
+
+>>> import numpy as np
+>>> img = np.zeros((60, 100, 3), np.uint8)
+>>> out = draw(img, Scene(traces=[np.array([[10.0, 30.0], [90.0, 30.0]])]))
+>>> bool(out[30, 50].any()), bool(img.any())  # drawn on a copy; the input is untouched
+(True, False)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+RGB = tuple[int, int, int]
+
+_SHIFT = 4  # fractional bits for OpenCV's sub-pixel drawing (coordinates * 16)
+_LIMIT = 1 << 20  # coordinates are clipped to +-1M px before the int32 conversion OpenCV needs
+
+
+@dataclass(frozen=True)
+class Style:
+    """Sizes (pixels) and colours (RGB). The defaults suit 516 x 386 to 1032 x 772 frames."""
+
+    trace_thickness: int = 3
+    colormap: int = cv2.COLORMAP_TURBO  # start of a trace blue, end red
+    endpoint_colour: RGB = (255, 0, 0)
+    endpoint_size: int = 14
+    over_colour: RGB = (0, 200, 0)  # crossing where the trace passes over
+    under_colour: RGB = (255, 140, 0)  # crossing where it passes under
+    unknown_colour: RGB = (200, 200, 200)
+    crossing_radius: int = 9
+    knot_colour: RGB = (255, 0, 255)
+    cage_colour: RGB = (0, 255, 255)
+    pinch_colour: RGB = (255, 255, 0)
+    grasp_colour: RGB = (255, 255, 255)
+    marker_size: int = 16
+    arrow_length: int = 40
+    font_scale: float = 0.45
+    text_colour: RGB = (255, 255, 255)
+    outline_colour: RGB = (0, 0, 0)  # behind text and marks, so they read on any background
+
+
+@dataclass(frozen=True)
+class CrossingMark:
+    """One crossing as the trace meets it: ``over`` True when the trace passes over the other strand
+    (label ``O``), False under (``U``), None unknown (``?``); ``confidence`` in [0, 1] is shown as
+    text. Pass one visit per physical crossing (``ltodo_msgs.Crossing`` lists two, one over, one
+    under, at the same pixel); ``id`` is shown when given."""
+
+    pixel: tuple[float, float]
+    over: bool | None
+    confidence: float
+    id: int | None = None
+
+
+@dataclass(frozen=True)
+class KnotMark:
+    """A knot: the pixels of its crossings ((K, 2), K >= 1) and a label such as ``"3_1"``."""
+
+    crossings: np.ndarray
+    label: str = "knot"
+    confidence: float | None = None
+
+
+@dataclass(frozen=True)
+class GraspPointMark:
+    """A cage or pinch point found by topology: ``kind`` is ``"cage"`` or ``"pinch"``; an optional
+    ``pull`` direction (image-plane vector, any length) draws an arrow."""
+
+    kind: str
+    pixel: tuple[float, float]
+    pull: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class PlannedGrasp:
+    """A planned grasp in the image: the tool point's pixel, the image-plane angle of the fingers'
+    closing axis (radians from +x towards +y), the arm (``"left"``/``"right"``) and the kind."""
+
+    pixel: tuple[float, float]
+    angle: float
+    arm: str
+    kind: str = "pinch"
+
+
+@dataclass
+class Scene:
+    """Everything :func:`draw` can put on one frame; every field may be left empty."""
+
+    traces: Sequence[np.ndarray] = ()
+    endpoints: np.ndarray | None = None
+    crossings: Sequence[CrossingMark] = ()
+    knots: Sequence[KnotMark] = ()
+    grasp_points: Sequence[GraspPointMark] = ()
+    planned: Sequence[PlannedGrasp] = ()
+    style: Style = field(default_factory=Style)
+
+
+# ---------------------------------------------------------------- checks
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    """``image`` as an (H, W, 3) uint8 array, or ValueError saying what is wrong."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] == 0 or img.shape[1] == 0:
+        raise ValueError(f"overlay: expected an (H, W, 3) RGB image, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"overlay: expected a uint8 image, got {img.dtype}")
+    return img
+
+
+def check_points(points, name: str, min_points: int = 1) -> np.ndarray:
+    """``points`` as a finite (N, 2) float64 array of (x, y) pixels, or ValueError naming ``name``."""
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"overlay: {name} must be numbers, got {type(points).__name__}") from None
+    if pts.size == 0 and min_points == 0:
+        return pts.reshape(0, 2)
+    if pts.ndim == 1 and pts.shape == (2,):
+        pts = pts.reshape(1, 2)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"overlay: {name} must be (N, 2) (x, y) pixels, got shape {pts.shape}")
+    if len(pts) < min_points:
+        raise ValueError(f"overlay: {name} needs at least {min_points} point(s), got {len(pts)}")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"overlay: {name} point {k} is not finite: {pts[k].tolist()}")
+    return pts
+
+
+def _check_number(value, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"overlay: {name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise ValueError(f"overlay: {name} must be a finite number in [{lo}, {hi}], got {value!r}")
+    return v
+
+
+# ---------------------------------------------------------------- primitives (draw into ``img``)
+
+
+def _fix(pts: np.ndarray) -> np.ndarray:
+    """Sub-pixel fixed-point int32 coordinates for OpenCV (``shift=_SHIFT``)."""
+    return np.rint(np.clip(pts, -_LIMIT, _LIMIT) * (1 << _SHIFT)).astype(np.int32)
+
+
+def _ipt(p) -> tuple[int, int]:
+    x, y = np.clip(np.rint(np.asarray(p, dtype=np.float64)), -_LIMIT, _LIMIT).astype(int)
+    return int(x), int(y)
+
+
+def _text(img: np.ndarray, text: str, org, style: Style, colour: RGB | None = None) -> None:
+    """Outlined text with its bottom-left corner at ``org`` (kept inside the image when it fits)."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (tw, th), base = cv2.getTextSize(text, font, style.font_scale, 1)
+    h, w = img.shape[:2]
+    x, y = _ipt(org)
+    x = min(max(x, 1), max(w - tw - 1, 1))
+    y = min(max(y, th + 1), max(h - base - 1, th + 1))
+    cv2.putText(img, text, (x, y), font, style.font_scale, style.outline_colour, 3, cv2.LINE_AA)
+    cv2.putText(img, text, (x, y), font, style.font_scale, colour or style.text_colour, 1, cv2.LINE_AA)
+
+
+def trace_colours(n: int, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """(n, 3) uint8 RGB colours running along ``colormap`` from the first to the last point."""
+    if n <= 0:
+        return np.zeros((0, 3), np.uint8)
+    ramp = np.linspace(0, 255, n).round().astype(np.uint8).reshape(-1, 1)
+    return cv2.applyColorMap(ramp, colormap).reshape(-1, 3)[:, ::-1].copy()
+
+
+def _trace_into(img: np.ndarray, pts: np.ndarray, style: Style) -> None:
+    if len(pts) == 1:
+        cv2.circle(
+            img,
+            _ipt(pts[0]),
+            style.trace_thickness,
+            tuple(int(c) for c in trace_colours(1, style.colormap)[0]),
+            -1,
+        )
+        return
+    # Colour by arc length, so a densely sampled stretch does not take more of the colour map.
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    frac = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
+    lut = trace_colours(256, style.colormap)
+    fixed = _fix(pts)
+    outline = style.trace_thickness + 2
+    cv2.polylines(img, [fixed.reshape(-1, 1, 2)], False, style.outline_colour, outline, cv2.LINE_AA, _SHIFT)
+    for k in range(len(pts) - 1):
+        col = lut[int(round(255 * 0.5 * (frac[k] + frac[k + 1])))]
+        colour = tuple(int(c) for c in col)
+        cv2.line(
+            img, tuple(fixed[k]), tuple(fixed[k + 1]), colour, style.trace_thickness, cv2.LINE_AA, _SHIFT
+        )
+
+
+def _endpoints_into(img: np.ndarray, pts: np.ndarray, style: Style) -> None:
+    for p in pts:
+        x, y = _ipt(p)
+        r = style.endpoint_size // 2
+        cv2.rectangle(img, (x - r, y - r), (x + r, y + r), style.outline_colour, 4, cv2.LINE_AA)
+        cv2.rectangle(img, (x - r, y - r), (x + r, y + r), style.endpoint_colour, 2, cv2.LINE_AA)
+
+
+def _crossing_colour(over: bool | None, style: Style) -> RGB:
+    return style.unknown_colour if over is None else (style.over_colour if over else style.under_colour)
+
+
+def _crossing_into(img: np.ndarray, c: CrossingMark, k: int, style: Style) -> None:
+    (p,) = check_points(c.pixel, f"crossings[{k}].pixel")
+    conf = _check_number(c.confidence, f"crossings[{k}].confidence", 0.0, 1.0)
+    if c.over not in (True, False, None):
+        raise ValueError(f"overlay: crossings[{k}].over must be True, False or None, got {c.over!r}")
+    colour = _crossing_colour(c.over, style)
+    centre, r = _ipt(p), style.crossing_radius
+    cv2.circle(img, centre, r, style.outline_colour, 4, cv2.LINE_AA)
+    cv2.circle(img, centre, r, colour, 2, cv2.LINE_AA)
+    letter = "?" if c.over is None else ("O" if c.over else "U")
+    tag = f"{letter} {conf:.2f}" if c.id is None else f"#{c.id} {letter} {conf:.2f}"
+    _text(img, tag, (centre[0] + r + 2, centre[1] - r // 2), style, colour)
+
+
+def _knot_into(img: np.ndarray, knot: KnotMark, k: int, style: Style) -> None:
+    pts = check_points(knot.crossings, f"knots[{k}].crossings")
+    conf = None if knot.confidence is None else _check_number(knot.confidence, f"knots[{k}].confidence", 0, 1)
+    pad = style.crossing_radius + 6
+    for p in pts:
+        cv2.circle(img, _ipt(p), pad, style.knot_colour, 3, cv2.LINE_AA)
+    lo, hi = pts.min(axis=0) - pad - 4, pts.max(axis=0) + pad + 4
+    cv2.rectangle(img, _ipt(lo), _ipt(hi), style.knot_colour, 2, cv2.LINE_AA)
+    label = str(knot.label) if conf is None else f"{knot.label} {conf:.2f}"
+    _text(img, label, (lo[0], lo[1] - 4), style, style.knot_colour)
+
+
+def _grasp_point_into(img: np.ndarray, g: GraspPointMark, k: int, style: Style) -> None:
+    (p,) = check_points(g.pixel, f"grasp_points[{k}].pixel")
+    if g.kind not in ("cage", "pinch"):
+        raise ValueError(f"overlay: grasp_points[{k}].kind must be 'cage' or 'pinch', got {g.kind!r}")
+    colour = style.cage_colour if g.kind == "cage" else style.pinch_colour
+    marker = cv2.MARKER_SQUARE if g.kind == "cage" else cv2.MARKER_DIAMOND
+    c = _ipt(p)
+    cv2.drawMarker(img, c, style.outline_colour, marker, style.marker_size, 4, cv2.LINE_AA)
+    cv2.drawMarker(img, c, colour, marker, style.marker_size, 2, cv2.LINE_AA)
+    if g.pull is not None:
+        (d,) = check_points(g.pull, f"grasp_points[{k}].pull")
+        n = float(np.linalg.norm(d))
+        if n > 0:
+            tip = p + d / n * style.arrow_length
+            cv2.arrowedLine(img, c, _ipt(tip), colour, 2, cv2.LINE_AA, 0, 0.25)
+    _text(img, g.kind, (c[0] + style.marker_size // 2 + 3, c[1] + style.marker_size // 2 + 10), style, colour)
+
+
+def _planned_into(img: np.ndarray, g: PlannedGrasp, k: int, style: Style) -> None:
+    (p,) = check_points(g.pixel, f"planned[{k}].pixel")
+    a = _check_number(g.angle, f"planned[{k}].angle")
+    c = _ipt(p)
+    d = np.array([math.cos(a), math.sin(a)]) * style.arrow_length / 2
+    # The closing axis as a double-headed arrow (a parallel gripper is symmetric), the tool point a cross.
+    for sign in (1.0, -1.0):
+        tip = _ipt(p + sign * d)
+        cv2.arrowedLine(img, c, tip, style.outline_colour, 4, cv2.LINE_AA, 0, 0.3)
+        cv2.arrowedLine(img, c, tip, style.grasp_colour, 2, cv2.LINE_AA, 0, 0.3)
+    cv2.drawMarker(img, c, style.outline_colour, cv2.MARKER_CROSS, style.marker_size, 4, cv2.LINE_AA)
+    cv2.drawMarker(img, c, style.grasp_colour, cv2.MARKER_CROSS, style.marker_size, 2, cv2.LINE_AA)
+    _text(img, f"{g.arm} {g.kind}", (c[0] + 6, c[1] - style.arrow_length // 2 - 4), style, style.grasp_colour)
+
+
+# ---------------------------------------------------------------- public drawing calls (copy in, copy out)
+
+
+def draw_trace(image: np.ndarray, points: np.ndarray, style: Style = Style()) -> np.ndarray:
+    """``image`` with the path ``points`` ((N, 2) (x, y)) coloured from start to end along
+    ``style.colormap`` (by arc length; the default TURBO runs blue to red), over a dark outline."""
+    img = check_image(image).copy()
+    _trace_into(img, check_points(points, "trace"), style)
+    return img
+
+
+def draw_endpoints(image: np.ndarray, points: np.ndarray, style: Style = Style()) -> np.ndarray:
+    """``image`` with a square box around each (x, y) of ``points`` ((K, 2), may be empty)."""
+    img = check_image(image).copy()
+    _endpoints_into(img, check_points(points, "endpoints", min_points=0), style)
+    return img
+
+
+def draw_crossings(
+    image: np.ndarray, crossings: Sequence[CrossingMark], style: Style = Style()
+) -> np.ndarray:
+    """``image`` with a ring at each crossing (over: ``style.over_colour``, under: ``under_colour``)
+    and its label, ``O 0.93`` / ``U 0.71`` / ``? 0.50`` (with ``#id`` first when given)."""
+    img = check_image(image).copy()
+    for k, c in enumerate(crossings):
+        _crossing_into(img, c, k, style)
+    return img
+
+
+def draw_knots(image: np.ndarray, knots: Sequence[KnotMark], style: Style = Style()) -> np.ndarray:
+    """``image`` with each knot's crossings ringed and boxed in ``style.knot_colour``, and its label."""
+    img = check_image(image).copy()
+    for k, knot in enumerate(knots):
+        _knot_into(img, knot, k, style)
+    return img
+
+
+def draw_grasp_points(
+    image: np.ndarray, points: Sequence[GraspPointMark], style: Style = Style()
+) -> np.ndarray:
+    """``image`` with cage points as squares and pinch points as diamonds, labelled, with the pull arrow."""
+    img = check_image(image).copy()
+    for k, g in enumerate(points):
+        _grasp_point_into(img, g, k, style)
+    return img
+
+
+def draw_planned_grasp(image: np.ndarray, grasp: PlannedGrasp, style: Style = Style()) -> np.ndarray:
+    """``image`` with the planned grasp: a cross at the tool point, a double arrow along the fingers'
+    closing axis and ``"<arm> <kind>"``."""
+    img = check_image(image).copy()
+    _planned_into(img, grasp, 0, style)
+    return img
+
+
+def draw(image: np.ndarray, scene: Scene) -> np.ndarray:
+    """``image`` with everything in ``scene``, bottom to top: traces, knots, crossings, endpoints,
+    grasp points, planned grasps. A bad mark raises ValueError (naming it) and the input image is
+    never touched: drawing happens on a copy, which is dropped."""
+    img = check_image(image).copy()
+    traces = [check_points(t, f"traces[{i}]") for i, t in enumerate(scene.traces)]
+    ends = None if scene.endpoints is None else check_points(scene.endpoints, "endpoints", min_points=0)
+    st = scene.style
+    for t in traces:
+        _trace_into(img, t, st)
+    for k, knot in enumerate(scene.knots):
+        _knot_into(img, knot, k, st)
+    for k, c in enumerate(scene.crossings):
+        _crossing_into(img, c, k, st)
+    if ends is not None:
+        _endpoints_into(img, ends, st)
+    for k, g in enumerate(scene.grasp_points):
+        _grasp_point_into(img, g, k, st)
+    for k, g in enumerate(scene.planned):
+        _planned_into(img, g, k, st)
+    return img
+
+
+def grasp_in_image(
+    project: Callable[[np.ndarray], np.ndarray],
+    position: Sequence[float],
+    yaw: float,
+    arm: str,
+    kind: str = "pinch",
+    reach: float = 0.03,
+) -> PlannedGrasp:
+    """A :class:`PlannedGrasp` from a base-frame grasp (``position`` in metres, ``yaw`` of the closing
+    axis about base z, as in ``ltodo.policy.actions.GraspPose``): ``project`` maps (N, 3) base-frame
+    points to (N, 2) pixels (e.g. ``PinholeCamera.project``); the image angle is that of the
+    projected segment from the position to ``reach`` metres along the closing axis."""
+    pos = np.asarray(position, dtype=np.float64).reshape(3)
+    yaw = _check_number(yaw, "yaw")
+    if not np.isfinite(pos).all():
+        raise ValueError(f"overlay: grasp position is not finite: {pos.tolist()}")
+    ends = np.stack([pos, pos + reach * np.array([math.cos(yaw), math.sin(yaw), 0.0])])
+    px = check_points(project(ends), "projected grasp", min_points=2)
+    d = px[1] - px[0]
+    return PlannedGrasp((float(px[0, 0]), float(px[0, 1])), math.atan2(d[1], d[0]), arm, kind)
