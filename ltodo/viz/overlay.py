@@ -36,6 +36,7 @@ import numpy as np
 RGB = tuple[int, int, int]
 
 _SHIFT = 4  # fractional bits for OpenCV's sub-pixel drawing (coordinates * 16)
+_PIECE = 4.0  # px: longest piece of a trace drawn in one colour
 _LIMIT = 1 << 20  # coordinates are clipped to +-1M px before the int32 conversion OpenCV needs
 
 
@@ -196,28 +197,31 @@ def trace_colours(n: int, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
 
 
 def _trace_into(img: np.ndarray, pts: np.ndarray, style: Style) -> None:
-    if len(pts) == 1:
-        cv2.circle(
-            img,
-            _ipt(pts[0]),
-            style.trace_thickness,
-            tuple(int(c) for c in trace_colours(1, style.colormap)[0]),
-            -1,
-        )
-        return
-    # Colour by arc length, so a densely sampled stretch does not take more of the colour map.
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    frac = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
     lut = trace_colours(256, style.colormap)
-    fixed = _fix(pts)
+    if len(pts) == 1:
+        cv2.circle(img, _ipt(pts[0]), style.trace_thickness, tuple(int(c) for c in lut[0]), -1, cv2.LINE_AA)
+        return
+    # Colour by arc length, so a densely sampled stretch does not take more of the colour map, and
+    # cut long segments into pieces of at most _PIECE px so the colour changes smoothly along them.
+    # (A segment far longer than the image, only from points far outside it, gets fewer pieces.)
+    pts = np.clip(pts, -_LIMIT, _LIMIT)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    steps = np.clip(np.ceil(seg / _PIECE), 1, 2 * sum(img.shape[:2]) / _PIECE).astype(int)
+    fine = [pts[:1]] + [
+        a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
+        for a, b, n in zip(pts[:-1], pts[1:], steps, strict=True)
+    ]
+    fine = np.concatenate(fine)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    frac = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(fine))
+    fixed = _fix(fine)
     outline = style.trace_thickness + 2
     cv2.polylines(img, [fixed.reshape(-1, 1, 2)], False, style.outline_colour, outline, cv2.LINE_AA, _SHIFT)
-    for k in range(len(pts) - 1):
-        col = lut[int(round(255 * 0.5 * (frac[k] + frac[k + 1])))]
-        colour = tuple(int(c) for c in col)
-        cv2.line(
-            img, tuple(fixed[k]), tuple(fixed[k + 1]), colour, style.trace_thickness, cv2.LINE_AA, _SHIFT
-        )
+    index = np.rint(255 * 0.5 * (frac[:-1] + frac[1:])).astype(int)
+    for k in range(len(fine) - 1):
+        colour = tuple(int(c) for c in lut[index[k]])
+        a, b = (int(v) for v in fixed[k]), (int(v) for v in fixed[k + 1])
+        cv2.line(img, tuple(a), tuple(b), colour, style.trace_thickness, cv2.LINE_AA, _SHIFT)
 
 
 def _endpoints_into(img: np.ndarray, pts: np.ndarray, style: Style) -> None:
@@ -255,7 +259,9 @@ def _knot_into(img: np.ndarray, knot: KnotMark, k: int, style: Style) -> None:
     lo, hi = pts.min(axis=0) - pad - 4, pts.max(axis=0) + pad + 4
     cv2.rectangle(img, _ipt(lo), _ipt(hi), style.knot_colour, 2, cv2.LINE_AA)
     label = str(knot.label) if conf is None else f"{knot.label} {conf:.2f}"
-    _text(img, label, (lo[0], lo[1] - 4), style, style.knot_colour)
+    (_, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, style.font_scale, 1)
+    above = lo[1] - 4 - th >= 0  # above the box, else below it (not over the crossings' labels)
+    _text(img, label, (lo[0], lo[1] - 4 if above else hi[1] + th + 4), style, style.knot_colour)
 
 
 def _grasp_point_into(img: np.ndarray, g: GraspPointMark, k: int, style: Style) -> None:
