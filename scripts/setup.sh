@@ -12,6 +12,21 @@ need "$PY" "install CPython >= 3.11"
 need cargo "install Rust (rustup) to build executor-rs"
 need c++ "install a C++ compiler (Debian: build-essential); the ruckig crate compiles C++"
 
+# Headless Chromium (Debian's package) for the test that opens the HTML episode report in a real
+# browser; installed here when this user can (root or password-less sudo), else that test skips
+# (CI sets LTODO_REQUIRE_BROWSER=1, which turns the skip into a failure).
+if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then SUDO=""; elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; else SUDO=none; fi
+  if [ "$SUDO" != none ]; then
+    echo "setup: installing chromium (Debian) for the browser test of the episode report"
+    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
+      || { $SUDO apt-get update -q >/dev/null && $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; } \
+      || echo "setup: could not install chromium; the browser test will be skipped" >&2
+  else
+    echo "setup: no chromium and no root: the browser test of the episode report will be skipped" >&2
+  fi
+fi
+
 if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv"
   "$PY" -m venv .venv

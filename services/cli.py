@@ -9,6 +9,9 @@ ltodo router             a Zenoh router (what `ltodo up` runs first)
 ltodo record [--out DIR] [--duration S]   record a live system to MCAP, one file per episode
 ltodo replay FILE.mcap [--speed X | --fast]   republish a recording on its original keys
 ltodo inspect FILE.mcap  keys, counts, first/last times, metadata and dropped messages of a recording
+ltodo viz FILE.mcap [--frame N]   a recorded frame drawn with traces, crossings, knots and grasps
+ltodo report FILE.mcap   the episode's HTML report (frames, decisions, timings)
+ltodo rerun FILE.mcap... today's perception, topology and policy on a recording; diff the decisions
 ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots|recording
                          -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
@@ -172,12 +175,22 @@ def _with_stack(args: argparse.Namespace, name: str, body) -> int:
             return 1
         print(launcher.format_statuses(stack.statuses()), flush=True)
     bus = ZenohBus.open("client", [f"tcp/127.0.0.1:{args.port}"], [])
+    started = time.time()
     try:
         return body(bus)
     finally:
         bus.close()
         if stack is not None:
             stack.stop()
+            _say_recordings(Path(args.run_dir) / "recordings", started)
+
+
+def _say_recordings(directory: Path, since: float) -> None:
+    """Name the episode recordings (and their reports) a local stack's recorder left behind."""
+    files = sorted(p for p in directory.glob("ltodo-*-ep*.mcap") if p.stat().st_mtime >= since)
+    for p in files:
+        report = p.with_suffix(".html")
+        print(f"recording: {p}" + (f"  report: {report}" if report.exists() else "  (no report)"))
 
 
 def cmd_episode(args: argparse.Namespace) -> int:
@@ -397,6 +410,10 @@ def build_parser() -> argparse.ArgumentParser:
     from services.recorder.cli import add_parsers as recording_parsers
 
     recording_parsers(sub, port)
+
+    from services.episode_cli import add_parsers as episode_parsers
+
+    episode_parsers(sub)
 
     p = sub.add_parser("bench", help="run a benchmark")
     p.add_argument("name", choices=sorted(BENCHMARKS))

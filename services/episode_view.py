@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ltodo.viz import report as R
-from ltodo_msgs import camera_pb2, common_pb2, policy_pb2, topology_pb2
+from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, topology_pb2
 from services.policy.ports import camera_from_proto, frame_from_proto
 from services.policy.replay import CAPTURE_KEY, DECISION_KEY, EPISODE_KEY, TIMING_DETAILS
 
@@ -26,16 +26,6 @@ TOPOLOGY_KEY = "ltodo/topology/analyze"
 
 class ViewError(ValueError):
     """The recording holds no episode to show (or no frame ``N``)."""
-
-
-@dataclass
-class PlannedGrasp:
-    """A gripper target of a primitive, in pixels of the frame it was planned on."""
-
-    arm: str
-    role: str  # cage | pinch | grasp | left | right
-    pixel: tuple[float, float]
-    yaw: float  # radians, the fingers' closing axis in the image (x right, y down)
 
 
 @dataclass
@@ -51,33 +41,33 @@ class ViewStep:
     def observe(self) -> policy_pb2.PolicyDecision | None:
         return next((d for d in self.decisions if d.branch == "observe"), None)
 
-    def planned(self) -> list[PlannedGrasp]:
-        """The grasps of the first primitive chosen on this frame (what the robot was sent)."""
+    def planned(self):
+        """The grasps of the first primitive chosen on this frame (what the robot was sent), as
+        :class:`ltodo.viz.overlay.PlannedGrasp` in this frame's pixels."""
+        from ltodo.viz import overlay as O
+
         cmd = next((d.command for d in self.decisions if d.HasField("command")), None)
         if cmd is None:
             return []
         cam = camera_from_proto(self.frame.camera)
+        arm_name = {motion_pb2.ARM_LEFT: "left", motion_pb2.ARM_RIGHT: "right"}
         targets: list[tuple[str, str, common_pb2.Pose]] = []
         kind = cmd.WhichOneof("primitive")
-        arm_name = {1: "left", 2: "right"}
         if kind == "cage_pinch_dilation":
             c = cmd.cage_pinch_dilation
             targets = [(arm_name.get(c.cage.arm, "?"), "cage", c.cage.pose), (arm_name.get(c.pinch.arm, "?"), "pinch", c.pinch.pose)]
         elif kind in ("exposure_move", "perturbation"):
             g = getattr(cmd, kind).grasp
-            targets = [(arm_name.get(g.arm, "?"), "grasp", g.pose)]
+            targets = [(arm_name.get(g.arm, "?"), "pinch", g.pose)]
         elif kind == "endpoint_separation":
             e = cmd.endpoint_separation
-            targets = [("left", "left", e.left), ("right", "right", e.right)]
+            targets = [("left", "pinch", e.left), ("right", "pinch", e.right)]
         out = []
         for arm, role, pose in targets:
-            p = np.array([[pose.position.x, pose.position.y, pose.position.z]])
-            px = cam.project(p)[0]
             q = pose.orientation
-            axis_world = Rotation.from_quat([q.x, q.y, q.z, q.w]).apply([1.0, 0.0, 0.0])
-            tip = cam.project(p + 0.02 * axis_world[None, :])[0]
-            yaw = math.atan2(tip[1] - px[1], tip[0] - px[0])
-            out.append(PlannedGrasp(arm, role, (float(px[0]), float(px[1])), yaw))
+            axis = Rotation.from_quat([q.x, q.y, q.z, q.w]).apply([1.0, 0.0, 0.0])  # closing axis
+            position = (pose.position.x, pose.position.y, pose.position.z)
+            out.append(O.grasp_in_image(cam.project, position, math.atan2(axis[1], axis[0]), arm, role))
         return out
 
 
@@ -132,25 +122,43 @@ def episode_steps(recording, episode: int | None = None) -> EpisodeView:
 
 
 def draw_step(step: ViewStep) -> np.ndarray:
-    """The frame of ``step`` with its traces, crossings, knots, cage/pinch points and planned grasps."""
+    """The frame of ``step`` with its traces, endpoints, crossings (over/under and confidence, one
+    mark per physical crossing), knots, cage/pinch points and the planned grasps."""
     from ltodo.viz import overlay as O
 
     rgb = frame_from_proto(step.frame).rgb
     obs = step.observe
-    traces = [np.array([(p.pixel.x, p.pixel.y) for p in t.points]).reshape(-1, 2) for t in (obs.traces if obs else [])]
+    traces = [
+        np.array([(p.pixel.x, p.pixel.y) for p in t.points]).reshape(-1, 2)
+        for t in (obs.traces if obs else [])
+        if len(t.points) >= 1
+    ]
     crossings, knots, grasps = [], [], []
-    for reply in step.topology[:1]:  # the cable of interest's answer
+    for reply in step.topology[:1]:  # the answer on the cable of interest (asked first)
+        shown: set[int] = set()
         for c in reply.crossings:
-            crossings.append(O.CrossingMark((c.pixel.x, c.pixel.y), bool(c.over), float(c.confidence)))
+            if c.id not in shown:  # both visits of a crossing sit at one pixel: mark the first
+                shown.add(c.id)
+                crossings.append(O.CrossingMark((c.pixel.x, c.pixel.y), bool(c.over), float(c.confidence), int(c.id)))
         for k in reply.knots:
-            ids = [reply.crossings[i].pixel for i in range(k.first, min(k.last + 1, len(reply.crossings)))]
-            knots.append(O.KnotMark([(p.x, p.y) for p in ids], reply.knot_type))
+            pts = [(c.pixel.x, c.pixel.y) for c in reply.crossings[k.first : k.last + 1]]
+            if pts:
+                knots.append(O.KnotMark(np.array(pts), reply.knot_type or "knot", float(k.confidence)))
         kinds = {topology_pb2.GRASP_KIND_CAGE: "cage", topology_pb2.GRASP_KIND_PINCH: "pinch"}
         for g in reply.grasps:
             if g.kind in kinds:
-                grasps.append(O.GraspMark(kinds[g.kind], (g.pixel.x, g.pixel.y)))
-    planned = [O.PlannedMark(p.arm, p.role, p.pixel, p.yaw) for p in step.planned()]
-    return O.draw_overlay(rgb, traces=traces, crossings=crossings, knots=knots, grasps=grasps, planned=planned)
+                pull = (g.pull_direction.x, g.pull_direction.y) if (g.pull_direction.x or g.pull_direction.y) else None
+                grasps.append(O.GraspPointMark(kinds[g.kind], (g.pixel.x, g.pixel.y), pull))
+    ends = [t[0] for t in traces] + [t[-1] for t in traces if len(t) > 1]
+    scene = O.Scene(
+        traces=[t for t in traces if len(t) >= 2],
+        endpoints=np.array(ends).reshape(-1, 2) if ends else None,
+        crossings=crossings,
+        knots=knots,
+        grasp_points=grasps,
+        planned=step.planned(),
+    )
+    return O.draw(rgb, scene)
 
 
 def _primitive(d: policy_pb2.PolicyDecision) -> str:

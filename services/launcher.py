@@ -261,8 +261,11 @@ class Stack:
         tmp.write_text(json.dumps(state, indent=2))
         tmp.replace(self.run_dir / STATE_FILE)
 
-    def stop(self, timeout: float = 10.0) -> list[str]:
-        """Stop services and executor, then the router; return names that needed SIGKILL."""
+    def stop(self, timeout: float = 30.0) -> list[str]:
+        """Stop services and executor, then the router; return names that needed SIGKILL.
+
+        ``timeout`` is generous because the recorder, on SIGTERM, writes its backlog, closes the
+        last episode's file and writes that episode's report; the others exit at once."""
         killed: list[str] = []
         rest = [c for c in self.children if c.name != "router"]
         router = [c for c in self.children if c.name == "router"]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import queue
 import threading
 from pathlib import Path
 
@@ -42,12 +43,45 @@ class RecorderConfig(RuntimeConfig):
     queue_mb: float = setting(
         256.0, "payload waiting for the writer at most, MiB; beyond, new ones are dropped"
     )
+    reports: bool = setting(True, "write each episode's HTML report next to its file when the file closes")
 
 
 def recorded_keys(registry: Registry) -> list[str]:
     """Every published key of the registry except the recorder's own status and the taps (whose
     exchanges are recorded as requests and replies, not as tap messages)."""
     return [e.key for e in registry.entries if e.kind == "publisher" and e.key not in (STATUS_KEY, TAP_KEY)]
+
+
+class ReportWriter:
+    """Writes episode reports (:mod:`services.episode_view`) on a thread of its own, so drawing
+    frames never holds up the recording; ``close`` waits for the ones queued."""
+
+    def __init__(self) -> None:
+        self._jobs: queue.Queue[Path | None] = queue.Queue()
+        self.written: list[Path] = []
+        self._thread = threading.Thread(target=self._loop, name="recorder-reports", daemon=True)
+        self._thread.start()
+
+    def submit(self, path: Path) -> None:
+        self._jobs.put(path)
+
+    def _loop(self) -> None:
+        from services.episode_view import write_report
+        from services.recorder.reader import open_recording
+
+        while (path := self._jobs.get()) is not None:
+            try:
+                out = write_report(open_recording(path), path.with_suffix(".html"))
+                self.written.append(out)
+                log.info("episode report", extra={"path": str(out)})
+            except Exception:  # a recording without an episode in it, or one cut short
+                log.exception("no report for %s", path)
+
+    def close(self, timeout: float = 60.0) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            log.warning("episode reports still being written after %.0f s", timeout)
 
 
 class Recorder(Service):
@@ -77,6 +111,9 @@ class Recorder(Service):
             max_bytes=int(cfg.queue_mb * 1024 * 1024),
         )
         ctx.details["path"] = str(self.writer.path)
+        self.reports = ReportWriter() if cfg.reports else None
+        if self.reports is not None:
+            self.writer.on_episode_closed = self.reports.submit
         for key in recorded_keys(ctx.registry):
             ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))
         ctx.subscribe(TAP_KEY, lambda msg, _k: self.writer.offer_exchange(msg), concrete_key=TAP_SUBSCRIPTION)
@@ -96,6 +133,8 @@ class Recorder(Service):
         self._stop.set()
         self._reporter.join(2)
         files = self.writer.close()
+        if self.reports is not None:
+            self.reports.close()
         log.info(
             "recorder stopped",
             extra={

@@ -126,6 +126,8 @@ class RecordingWriter:
         self._carried: dict[str, recorder_pb2.QueryExchange] = {}
         self._last_status: policy_pb2.EpisodeStatus | None = None
         self._recent_images: collections.OrderedDict[bytes, int] = collections.OrderedDict()
+        # called on the writer thread with the path of each closed episode file (the report)
+        self.on_episode_closed: Callable[[Path], None] | None = None
         self._file = self._open({"episode_id": "0"})
         self._closed = False
         self._thread = threading.Thread(target=self._loop, name="recorder-writer", daemon=True)
@@ -266,6 +268,11 @@ class RecordingWriter:
         f.close()
         self.messages_total += f.messages
         self.files.append(f.path)
+        if self.episode_id and self.on_episode_closed is not None:
+            try:
+                self.on_episode_closed(f.path)
+            except Exception:  # a report must never cost the recording
+                log.exception("after closing %s", f.path)
         log.info(
             "closed recording",
             extra={"path": str(f.path), "messages": f.messages, "dropped": sum(dropped.values())},
