@@ -1,8 +1,11 @@
 """Reading recordings back: publications, tapped query exchanges and metadata of an MCAP file.
 
->>> rec = open_recording("ltodo-...-ep1-recorder-1.mcap")            # doctest: +SKIP
->>> [m.message.branch for m in rec.messages("ltodo/policy/decision")]  # doctest: +SKIP
->>> frames = [x.reply.frame for x in rec.exchanges("ltodo/sim/capture")]  # doctest: +SKIP
+Usage (needs a recorded file, so not a doctest)::
+
+    rec = open_recording("recordings/ltodo-...-ep1-recorder-1.mcap")
+    branches = [m.message.branch for m in rec.messages("ltodo/policy/decision")]
+    frames = [x.reply.frame for x in rec.exchanges("ltodo/sim/capture")]
+    rec.metadata["ltodo.episode"]["seed"], rec.summary()["dropped"]
 
 Messages come back as the real protobuf classes of :mod:`ltodo_msgs` (or of Foxglove's schemas,
 which :meth:`Recording.messages` leaves out: they are views, not traffic). The file layout is

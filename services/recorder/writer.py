@@ -294,7 +294,11 @@ class RecordingWriter:
     def _write_publication(self, item: _Item) -> None:
         msg = item.msg
         if item.key == POLICY_STATUS_KEY and isinstance(msg, policy_pb2.EpisodeStatus):
-            if msg.episode_id and msg.episode_id != self.episode_id:
+            running = msg.outcome == policy_pb2.EPISODE_OUTCOME_RUNNING
+            # the policy's start marker (its request in the details) even when a restarted policy
+            # counts from 1 again; a new id alone for a policy that publishes no marker
+            marker = running and msg.actions == 0 and any(kv.key == "task" for kv in msg.details)
+            if msg.episode_id and running and (marker or msg.episode_id != self.episode_id):
                 self._start_episode(msg)
             self._last_status = msg
         f = self._file

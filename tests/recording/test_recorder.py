@@ -171,6 +171,15 @@ def test_one_file_per_episode_with_metadata_and_everything_exchanged(system, tmp
     assert ep2.exchanges("ltodo/sim/capture")[0].reply.frame.rgb == rgb_image(2)
 
 
+def test_a_restarted_policy_counting_from_one_again_still_starts_a_new_file(system):
+    bus, rec = system
+    run_episode(bus, 1, seed=7)
+    run_episode(bus, 1, seed=9)  # episode ids are per policy process
+    *_, first, second = rec.writer.close()
+    assert open_recording(first).metadata["ltodo.episode"]["seed"] == "7"
+    assert open_recording(second).metadata["ltodo.episode"]["seed"] == "9"
+
+
 def test_frames_and_traces_in_foxglove_schemas_open_with_plain_mcap(system):
     bus, rec = system
     run_episode(bus, 1, seed=1)
