@@ -290,7 +290,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 DELEGATED = {
     "sim": ("simulator datasets and pictures: dataset | view | tiers", "services.simulator.cli", "main"),
     "trace": (
-        "trace cables in an image file (--json output pipes to topology -)",
+        "trace cables in an image (--json output pipes to topology -)",
         "services.perception.cli",
         "main",
     ),
