@@ -39,6 +39,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -104,24 +105,34 @@ class EndpointNet(nn.Module):
 
 
 def downscale(rgb: np.ndarray) -> np.ndarray:
-    """(H // 4, W // 4, 3) float32 box-filtered image (integer sums: several times faster than a mean)."""
+    """(H // 4, W // 4, 3) float32 box-filtered image: the mean of each 4 x 4 pixel block
+    (``cv2.resize`` with ``INTER_AREA``, which is that mean at an integer factor)."""
     rgb = check_rgb(rgb)
     h, w = rgb.shape[0] // DOWN * DOWN, rgb.shape[1] // DOWN * DOWN
     if h < 4 * DOWN or w < 4 * DOWN:
         raise ValueError(f"image too small for the endpoint detector: {rgb.shape[1]} x {rgb.shape[0]}")
-    a = rgb[:h, :w].astype(np.uint16)
-    s = a[0::4] + a[1::4] + a[2::4] + a[3::4]
-    s = s[:, 0::4] + s[:, 1::4] + s[:, 2::4] + s[:, 3::4]
-    return s.astype(np.float32) / 16.0
+    a = np.ascontiguousarray(rgb[:h, :w], dtype=np.float32)
+    return cv2.resize(a, (w // DOWN, h // DOWN), interpolation=cv2.INTER_AREA)
+
+
+def features_np(rgb: np.ndarray) -> np.ndarray:
+    """(4, H // 4, W // 4) float32: R, G, B / 255 and colour distance from the table / 100 (<= 1.5).
+
+    The table colour is estimated on the 1/4-scale image itself (blocks of 12 px there), as the
+    shipped weights were trained with. Estimating it once for the image and sharing the cable
+    mask's full-resolution estimate would save about a millisecond, but the two differ where
+    cable covers a block (up to 0.36 in this channel), which moved detected ends by up to 2 px."""
+    small = downscale(rgb)
+    bg = background(np.clip(np.rint(small), 0, 255).astype(np.uint8), block=12)
+    d = small - bg
+    dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+    x = np.concatenate([small.transpose(2, 0, 1) / 255.0, np.clip(dist / 100.0, 0.0, 1.5)[None]])
+    return np.ascontiguousarray(x, dtype=np.float32)
 
 
 def features(rgb: np.ndarray) -> torch.Tensor:
-    """(4, H // 4, W // 4) float32: R, G, B / 255 and colour distance from the table / 100 (<= 1.5)."""
-    small = downscale(rgb)
-    bg = background(np.clip(np.rint(small), 0, 255).astype(np.uint8), block=12)
-    dist = np.sqrt(((small - bg) ** 2).sum(-1))
-    x = np.concatenate([small.transpose(2, 0, 1) / 255.0, np.clip(dist / 100.0, 0.0, 1.5)[None]])
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+    """:func:`features_np` as a tensor (training and the torch runtime)."""
+    return torch.from_numpy(features_np(rgb))
 
 
 def to_cells(points: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ltodo.perception.analytic import AnalyticTracer, snap
 from ltodo.perception.endpoints import detect_endpoints
-from ltodo.perception.mask import cable_mask, check_rgb
+from ltodo.perception.mask import cable_mask, check_rgb, colour_distance
 from ltodo.perception.trace import TraceResult
 
 TRACERS = ("analytic", "learned")
@@ -82,7 +82,10 @@ def get_endpoint_detector(kind: str = "auto", weights: str | Path | None = None)
 
 
 def find_endpoints(
-    rgb: np.ndarray, mask: np.ndarray, kind: str = "auto", weights: str | Path | None = None
+    rgb: np.ndarray,
+    mask: np.ndarray,
+    kind: str = "auto",
+    weights: str | Path | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(trace starts (K, 2), every end a trace may stop at (M, 2)), most certain first."""
     det = get_endpoint_detector(kind, weights)
@@ -112,7 +115,17 @@ def trace_image(
     Raises ValueError for a bad image and :class:`StartOffCable` for a start off every cable."""
     rgb = check_rgb(rgb)
     t = get_tracer(tracer, weights)
-    mask = cable_mask(rgb)
+    # Computed once per image and shared: the colour distance from the table (the mask and the
+    # learned tracer's features) and those features (every trace of the image; the tracer
+    # computed both again for each trace before). The endpoint detector estimates the table
+    # colour on its 1/4-scale input, as its weights were trained (see endpoint_model.features_np).
+    dist = colour_distance(rgb)
+    mask = cable_mask(rgb, dist=dist)
+    kw = {}
+    if tracer == "learned":
+        from ltodo.perception.learned import image_features
+
+        kw["feats"] = image_features(rgb, dist)
     given = starts is not None and len(starts) > 0
     # Given starts keep the analytic endpoints as stopping points, as before; the learned detector
     # chooses where traces start when none are given (and then where they may stop).
@@ -129,7 +142,7 @@ def trace_image(
     for s in starts:
         if not given and any(np.linalg.norm(s - d) < 30.0 for d in done):
             continue
-        r = t.trace(rgb, s, endpoints=ends, max_steps=max_steps, mask=mask)
+        r = t.trace(rgb, s, endpoints=ends, max_steps=max_steps, mask=mask, **kw)
         traces.append(r)
         done.append(r.path[-1])
     return ImageTraces(traces, ends)

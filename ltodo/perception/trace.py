@@ -82,9 +82,29 @@ def is_retrace(path: np.ndarray, radius: float, window: float, skip: float) -> b
     head = path[s >= s[-1] - window]
     if len(old) < 2 or len(head) == 0:
         return False
+    # Most steps are nowhere near earlier cable. The resampled points lie on ``old``'s segments,
+    # so a head point at least ``radius`` from every segment is at least that far from every
+    # point: no retrace, without resampling the whole earlier path (a tracer asks at every step).
+    if segment_distance(head, old).max() >= radius:
+        return False
     dense = resample(old, 2.0)
     d = np.sqrt(((head[:, None, :] - dense[None, :, :]) ** 2).sum(-1)).min(axis=1)
     return bool(np.all(d < radius))
+
+
+def segment_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(K,) distance of each of ``points`` (K, 2) to the polyline ``path`` (N >= 2, 2).
+
+    >>> segment_distance(np.array([[5.0, 3.0], [-4.0, 0.0]]), np.array([[0.0, 0.0], [10.0, 0.0]]))
+    array([3., 4.])
+    """
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    den = np.maximum((ab * ab).sum(1), 1e-12)
+    rel = points[:, None, :] - a[None]  # (K, N - 1, 2)
+    t = np.clip((rel * ab[None]).sum(-1) / den, 0.0, 1.0)
+    d = rel - t[..., None] * ab[None]
+    return np.sqrt((d * d).sum(-1).min(1))
 
 
 def retrace_start(path: np.ndarray, radius: float, skip: float) -> int:
