@@ -126,10 +126,16 @@ def run(
     from services.simulator.frame_cache import cached_frames
 
     torch.set_num_threads(1)  # as the learned tracer does while tracing; the reference net too
-    tracers = {"analytic": AnalyticTracer(), "learned": LearnedTracer.load(weights or DEFAULT_WEIGHTS)}
+    # The learned tracer as served (onnxruntime) and as trained (torch): same weights, both timed.
+    w = weights or DEFAULT_WEIGHTS
+    tracers = {
+        "analytic": AnalyticTracer(),
+        "learned": LearnedTracer.load(w, runtime="onnx"),
+        "learned_torch": LearnedTracer.load(w, runtime="torch"),
+    }
     cache = Path(cache)
     out: dict = {"tiers": {}, "n": n, "seed": seed}
-    learned_steps, learned_time = [], []
+    learned_steps, learned_time, torch_time = [], [], []
     from ltodo.progress import progress
 
     for tier in progress(tiers, "tracing: tiers"):
@@ -145,7 +151,7 @@ def run(
                     t0 = time.perf_counter()
                     dist = colour_distance(rgb)
                     mask = cable_mask(rgb, dist=dist)
-                    kw = {"feats": image_features(rgb, dist)} if name == "learned" else {}
+                    kw = {"feats": image_features(rgb, dist)} if name.startswith("learned") else {}
                     res = tracer.trace(rgb, cable["endpoint_b"], endpoints=ends, mask=mask, **kw)
                     dt = time.perf_counter() - t0
                     row = score(res.path, cable, truth["cables"])
@@ -159,6 +165,8 @@ def run(
                     if name == "learned":
                         learned_steps.append(len(res.path) - 1)
                         learned_time.append(dt)
+                    if name == "learned_torch":
+                        torch_time.append(dt)
             # Unattended: start from the learned detector's end nearest the free end (within
             # START_TOL), stop at the detector's ends; no truth goes into the tracer.
             if unattended:
@@ -205,7 +213,7 @@ def run(
         for _ in range(ref_steps):
             ref(x)
         per_fwd = (time.perf_counter() - t0) / ref_steps
-    tiny = tracers["learned"].model
+    tiny = tracers["learned_torch"].model
     xs = torch.randn(1, 3, tracers["learned"].cfg.crop_px, tracers["learned"].cfg.crop_px)
     with torch.inference_mode():
         tiny(xs)
@@ -213,10 +221,20 @@ def run(
         for _ in range(200):
             tiny(xs)
         tiny_fwd = (time.perf_counter() - t0) / 200
+    onnx_net = tracers["learned"].onnx
+    onnx_net(xs.numpy())
+    t0 = time.perf_counter()
+    for _ in range(200):
+        onnx_net(xs.numpy())
+    onnx_fwd = (time.perf_counter() - t0) / 200
     steps = float(np.mean(learned_steps)) if learned_steps else 0.0
     out["timing"] = {
         "learned_mean_steps": steps,
         "learned_mean_trace_s": float(np.mean(learned_time)) if learned_time else 0.0,
+        "learned_median_trace_s": float(np.median(learned_time)) if learned_time else 0.0,
+        "torch_mean_trace_s": float(np.mean(torch_time)) if torch_time else 0.0,
+        "torch_median_trace_s": float(np.median(torch_time)) if torch_time else 0.0,
+        "onnx_forward_ms": onnx_fwd * 1000,
         "analytic_mean_trace_s": float(
             np.mean([v["analytic"]["mean_seconds"] for v in out["tiers"].values()])
         ),
@@ -252,18 +270,21 @@ def report(r: dict) -> str:
         f"Success: ends within {END_TOL:.0f} px of its own other end (or plug), "
         f"every point within {PATH_TOL:.0f} px of the true centreline, "
         f"nothing skipped (every true point within {COVER_TOL:.0f} px of the trace). "
-        "Targets: >= 95 % on unseen and each multi tier; <= 0.3 s per trace; "
-        ">= 10x faster than a reference-sized network.",
+        "Targets: >= 95 % on unseen and each multi tier; <= 0.3 s per trace (issue 16: <= 0.1 s); "
+        ">= 10x faster than a reference-sized network. The learned tracer runs on onnxruntime as "
+        "served (`models/tracer/tracer.onnx`); the torch column runs the same weights in torch.",
         "",
-        "| tier | traces | analytic success | learned success | learned unattended | analytic wrong end "
+        "| tier | traces | analytic success | learned success | learned success (torch) "
+        "| learned unattended | analytic wrong end "
         "| learned wrong end | analytic mean error (px) | learned mean error (px) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for tier, v in r["tiers"].items():
-        a, lr = v["analytic"], v["learned"]
+        a, lr, lt = v["analytic"], v["learned"], v["learned_torch"]
         lines.append(
             f"| {tier} | {a['traces']} | {a['success']}/{a['traces']} ({100 * a['success_rate']:.0f} %) | "
             f"{lr['success']}/{lr['traces']} ({100 * lr['success_rate']:.0f} %) | "
+            f"{lt['success']}/{lt['traces']} ({100 * lt['success_rate']:.0f} %) | "
             f"{_unattended(lr)} | "
             f"{a['wrong_end']} | {lr['wrong_end']} | "
             f"{a['mean_error_px']:.1f} | {lr['mean_error_px']:.1f} |"
@@ -286,9 +307,13 @@ def report(r: dict) -> str:
         "| timing | measured |",
         "|---|---|",
         f"| analytic, full trace incl. mask | {t['analytic_mean_trace_s'] * 1000:.0f} ms (mean) |",
-        f"| learned, full trace incl. mask and features | {t['learned_mean_trace_s'] * 1000:.0f} ms (mean, "
-        f"{t['learned_mean_steps']:.0f} steps) |",
-        f"| learned network forward (32 x 32, {t['tiny_parameters']} parameters) | "
+        "| learned (onnxruntime), full trace incl. mask and features | "
+        f"{t['learned_mean_trace_s'] * 1000:.0f} ms (mean; median "
+        f"{t['learned_median_trace_s'] * 1000:.0f} ms; {t['learned_mean_steps']:.0f} steps) |",
+        f"| learned (torch), full trace incl. mask and features | {t['torch_mean_trace_s'] * 1000:.0f} ms "
+        f"(mean; median {t['torch_median_trace_s'] * 1000:.0f} ms) |",
+        f"| learned network forward, onnxruntime (32 x 32) | {t['onnx_forward_ms']:.2f} ms |",
+        f"| learned network forward, torch (32 x 32, {t['tiny_parameters']} parameters) | "
         f"{t['tiny_forward_ms']:.2f} ms |",
         f"| reference-sized U-Net/ResNet-34 forward (96 x 96, {t['reference_parameters']} parameters) | "
         f"{t['reference_forward_ms']:.1f} ms |",

@@ -11,6 +11,7 @@ ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim datas
 ltodo topology FILE.json|- [--json]   crossings, cancellation, knots, exact knot type (- reads stdin)
 ltodo trace IMAGE.png [--start X,Y] [--json] [--overlay OUT.png]   trace a cable
 ltodo data make --kind synth|sim ...   training data;  ltodo train tracer ...   train the tracer
+ltodo export onnx        write models/*/*.onnx (what perception and topology serve) from the weights
 """
 
 from __future__ import annotations
@@ -301,6 +302,7 @@ DELEGATED = {
     ),
     "data": ("make training data: data make --kind synth|sim", "services.perception.cli", "data_main"),
     "train": ("train the tracer or the endpoint detector", "services.perception.cli", "train_main"),
+    "export": ("export the shipped networks: export onnx (models/*/*.onnx)", "ltodo.onnx_export", "main"),
 }
 
 

@@ -45,6 +45,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.perception.mask import background, check_rgb
 from ltodo.training import Resumable
 
@@ -193,14 +194,30 @@ def _rotated_pass(model: nn.Module, x: torch.Tensor, out_hw: tuple[int, int]) ->
 class EndpointDetector:
     """Trained :class:`EndpointNet` with its config; ``detect`` gives free ends of a full image."""
 
-    def __init__(self, model: EndpointNet, cfg: EndpointConfig, params: DetectParams | None = None) -> None:
-        self.model = model.eval()
+    def __init__(
+        self,
+        model: EndpointNet | None,
+        cfg: EndpointConfig,
+        params: DetectParams | None = None,
+        onnx: OnnxModel | None = None,
+    ) -> None:
+        if (model is None) == (onnx is None):
+            raise ValueError("give the torch model or the exported network (onnx), one of them")
+        self.model = None if model is None else model.eval()
+        self.onnx = onnx
+        self.runtime = "torch" if onnx is None else "onnx"
         self.cfg = cfg
         self.params = params or DetectParams()
 
     @classmethod
-    def load(cls, path: str | Path, params: DetectParams | None = None) -> EndpointDetector:
-        """Weights written by :meth:`save` (FileNotFoundError / ValueError when missing or not ours)."""
+    def load(
+        cls, path: str | Path, params: DetectParams | None = None, runtime: str = "torch"
+    ) -> EndpointDetector:
+        """Weights written by :meth:`save` (FileNotFoundError / ValueError when missing or not ours);
+        ``runtime`` ``onnx``: the network exported from them (``endpoints.onnx`` beside them)."""
+        if check_runtime(runtime) == "onnx":
+            net = load_exported(path, "ltodo-endpoints", (params or DetectParams()).threads)
+            return cls(None, EndpointConfig(**net.config), params, onnx=net)
         ck = torch.load(Path(path), map_location="cpu", weights_only=False)
         if not isinstance(ck, dict) or ck.get("kind") != "ltodo-endpoints":
             raise ValueError(f"{path}: not an ltodo endpoint model")
@@ -211,15 +228,30 @@ class EndpointDetector:
 
     def save(self, path: str | Path) -> None:
         """Half-precision weights (keeps the file small) and the config."""
+        if self.model is None:
+            raise ValueError("an exported (onnx) detector has no torch weights to save")
         state = {k: v.half() for k, v in self.model.state_dict().items()}
         torch.save({"kind": "ltodo-endpoints", "config": asdict(self.cfg), "model": state}, Path(path))
 
-    @torch.inference_mode()
     def heatmaps(self, rgb: np.ndarray) -> torch.Tensor:
         """(2, ceil(H / 8), ceil(W / 8)) probabilities (cells of 8 x 8 px): free ends, plugged ends.
 
         With ``params.flip`` the mean of the image's and its 180-degree rotation's maps (fewer
         spurious peaks, twice the network time)."""
+        if self.onnx is not None:
+            x = features_np(rgb)
+            prob = self.onnx(x[None])[0]
+            if self.params.flip:
+                # as _rotated_pass: an even side padded by one, so the flipped cells line up
+                h, w = x.shape[-2:]
+                xp = np.pad(x, ((0, 0), (0, 1 - h % 2), (0, 1 - w % 2)))
+                back = self.onnx(np.ascontiguousarray(xp[:, ::-1, ::-1])[None])[0][:, ::-1, ::-1]
+                prob = 0.5 * (prob + back[:, : prob.shape[1], : prob.shape[2]])
+            return torch.from_numpy(np.ascontiguousarray(prob, dtype=np.float32))
+        return self._torch_heatmaps(rgb)
+
+    @torch.inference_mode()
+    def _torch_heatmaps(self, rgb: np.ndarray) -> torch.Tensor:
         x = features(rgb)
         n = torch.get_num_threads()
         torch.set_num_threads(self.params.threads)

@@ -66,6 +66,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.perception.analytic import AnalyticParams, AnalyticTracer, cable_width, snap
 from ltodo.perception.mask import ColourMatch, cable_mask, check_rgb, colour_distance, colour_match_at
 from ltodo.perception.trace import (
@@ -259,8 +260,18 @@ class LearnedTracer:
 
     name = "learned"
 
-    def __init__(self, model: TinyUNet, cfg: TracerConfig, params: LearnedParams | None = None) -> None:
-        self.model = model.eval()
+    def __init__(
+        self,
+        model: TinyUNet | None,
+        cfg: TracerConfig,
+        params: LearnedParams | None = None,
+        onnx: OnnxModel | None = None,
+    ) -> None:
+        if (model is None) == (onnx is None):
+            raise ValueError("give the torch model or the exported network (onnx), one of them")
+        self.model = None if model is None else model.eval()
+        self.onnx = onnx
+        self.runtime = "torch" if onnx is None else "onnx"
         self.cfg = cfg
         self.p = params or LearnedParams()
         self._uv: tuple[np.ndarray, np.ndarray] | None = None
@@ -280,8 +291,14 @@ class LearnedTracer:
         return self._frozen
 
     @classmethod
-    def load(cls, path: str | Path, params: LearnedParams | None = None) -> LearnedTracer:
-        """Load weights written by :func:`ltodo.perception.train.train`."""
+    def load(
+        cls, path: str | Path, params: LearnedParams | None = None, runtime: str = "torch"
+    ) -> LearnedTracer:
+        """Load weights written by :func:`ltodo.perception.train.train`; ``runtime`` ``onnx``: the
+        network exported from them (``tracer.onnx`` beside them, :mod:`ltodo.onnx_runtime`)."""
+        if check_runtime(runtime) == "onnx":
+            net = load_exported(path, "ltodo-tracer", (params or LearnedParams()).threads)
+            return cls(None, TracerConfig(**net.config), params, onnx=net)
         ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
         cfg = TracerConfig(**ckpt["config"])
         model = TinyUNet(3, cfg.base)
@@ -289,6 +306,8 @@ class LearnedTracer:
         return cls(model, cfg, params)
 
     def save(self, path: str | Path) -> None:
+        if self.model is None:
+            raise ValueError("an exported (onnx) tracer has no torch weights to save")
         torch.save({"config": asdict(self.cfg), "model": self.model.state_dict()}, Path(path))
 
     @torch.no_grad()
@@ -303,6 +322,8 @@ class LearnedTracer:
             torch.as_tensor(angles, dtype=torch.float32),
             torch.as_tensor(hist, dtype=torch.float32),
         )
+        if self.onnx is not None:
+            return self.onnx(x.numpy())
         return torch.sigmoid(self.model(x)).numpy()
 
     def crop_input(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
@@ -349,11 +370,13 @@ class LearnedTracer:
         inp = np.concatenate([img, trace[None]], 0).astype(np.float32)
         return inp, np.stack([x, y], -1)
 
-    @torch.inference_mode()
     def _step(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
         """Heatmap (S, S) of one crop and the image pixel (S, S, 2) under each crop pixel."""
         inp, pix = self.crop_input(feats, at, ang, hist)
-        return torch.sigmoid(self._one_crop_net()(torch.from_numpy(inp)[None]))[0].numpy(), pix
+        if self.onnx is not None:
+            return self.onnx(inp[None])[0], pix
+        with torch.inference_mode():
+            return torch.sigmoid(self._one_crop_net()(torch.from_numpy(inp)[None]))[0].numpy(), pix
 
     def _fallback_step(
         self, mask: np.ndarray, arr: np.ndarray, width: float, match: ColourMatch

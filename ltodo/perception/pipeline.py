@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ltodo.onnx_runtime import check_runtime
 from ltodo.perception.analytic import AnalyticTracer, snap
 from ltodo.perception.endpoints import detect_endpoints
 from ltodo.perception.mask import cable_mask, check_rgb, colour_distance
@@ -31,6 +32,7 @@ from ltodo.perception.trace import TraceResult
 TRACERS = ("analytic", "learned")
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
 ENDPOINT_DETECTORS = ("auto", "learned", "analytic")
+DEFAULT_RUNTIME = "onnx"
 DEFAULT_ENDPOINT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "endpoints" / "endpoints.pt"
 
 
@@ -49,21 +51,28 @@ class ImageTraces:
 _cache: dict[str, object] = {}
 
 
-def get_tracer(kind: str, weights: str | Path | None = None):
-    """A tracer by name (``analytic`` or ``learned``); learned ones are loaded once and cached."""
+def get_tracer(kind: str, weights: str | Path | None = None, runtime: str = DEFAULT_RUNTIME):
+    """A tracer by name (``analytic`` or ``learned``); learned ones are loaded once and cached.
+
+    ``runtime``: where the learned tracer's network runs (``onnx``: the network exported beside
+    the weights, ``torch``: the weights themselves; :mod:`ltodo.onnx_runtime`)."""
+    check_runtime(runtime)
     if kind == "analytic":
         return AnalyticTracer()
     if kind == "learned":
         path = str(weights or DEFAULT_WEIGHTS)
-        if path not in _cache:
+        key = f"tracer:{runtime}:{path}"
+        if key not in _cache:
             from ltodo.perception.learned import LearnedTracer
 
-            _cache[path] = LearnedTracer.load(path)
-        return _cache[path]
+            _cache[key] = LearnedTracer.load(path, runtime=runtime)
+        return _cache[key]
     raise ValueError(f"unknown tracer {kind!r}; expected one of {', '.join(TRACERS)}")
 
 
-def get_endpoint_detector(kind: str = "auto", weights: str | Path | None = None):
+def get_endpoint_detector(
+    kind: str = "auto", weights: str | Path | None = None, runtime: str = DEFAULT_RUNTIME
+):
     """The learned :class:`~ltodo.perception.endpoint_model.EndpointDetector` (loaded once), or None
     for the analytic detector. ``auto``: learned when its weights exist, else analytic."""
     if kind not in ENDPOINT_DETECTORS:
@@ -73,11 +82,11 @@ def get_endpoint_detector(kind: str = "auto", weights: str | Path | None = None)
     path = Path(weights or DEFAULT_ENDPOINT_WEIGHTS)
     if kind == "analytic" or (kind == "auto" and not path.exists()):
         return None
-    key = f"endpoints:{path}"
+    key = f"endpoints:{check_runtime(runtime)}:{path}"
     if key not in _cache:
         from ltodo.perception.endpoint_model import EndpointDetector
 
-        _cache[key] = EndpointDetector.load(path)
+        _cache[key] = EndpointDetector.load(path, runtime=runtime)
     return _cache[key]
 
 
@@ -86,9 +95,10 @@ def find_endpoints(
     mask: np.ndarray,
     kind: str = "auto",
     weights: str | Path | None = None,
+    runtime: str = DEFAULT_RUNTIME,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(trace starts (K, 2), every end a trace may stop at (M, 2)), most certain first."""
-    det = get_endpoint_detector(kind, weights)
+    det = get_endpoint_detector(kind, weights, runtime)
     if det is None:
         ends = detect_endpoints(mask)
         return ends, ends
@@ -107,14 +117,16 @@ def trace_image(
     snap_radius: float = 15.0,
     endpoints: str = "auto",
     endpoint_weights: str | Path | None = None,
+    runtime: str = DEFAULT_RUNTIME,
 ) -> ImageTraces:
     """Trace from each of ``starts`` ((K, 2) pixels) or, when None/empty, from detected endpoints.
 
     ``endpoints``: the detector (``auto``, ``learned``, ``analytic``; see :func:`find_endpoints`).
     With detected endpoints, an endpoint already reached by an earlier trace is not traced again.
+    ``runtime``: where the networks run (``onnx`` or ``torch``, :mod:`ltodo.onnx_runtime`).
     Raises ValueError for a bad image and :class:`StartOffCable` for a start off every cable."""
     rgb = check_rgb(rgb)
-    t = get_tracer(tracer, weights)
+    t = get_tracer(tracer, weights, runtime)
     # Computed once per image and shared: the colour distance from the table (the mask and the
     # learned tracer's features) and those features (every trace of the image; the tracer
     # computed both again for each trace before). The endpoint detector estimates the table
@@ -129,7 +141,7 @@ def trace_image(
     given = starts is not None and len(starts) > 0
     # Given starts keep the analytic endpoints as stopping points, as before; the learned detector
     # chooses where traces start when none are given (and then where they may stop).
-    free, ends = find_endpoints(rgb, mask, "analytic" if given else endpoints, endpoint_weights)
+    free, ends = find_endpoints(rgb, mask, "analytic" if given else endpoints, endpoint_weights, runtime)
     if given:
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         for s in starts:

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.topology.trace_crossings import TraceVisit
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "classifier" / "classifier.pt"
@@ -209,27 +210,41 @@ class CnnClassifier:
 
     def __init__(
         self,
-        net: OverUnderNet,
+        net: OverUnderNet | None,
         temperature: float = 1.0,
         crop: CropParameters | None = None,
         symmetric: bool = True,
+        onnx: OnnxModel | None = None,
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be positive, got {temperature}")
-        self.net = net.eval()
+        if (net is None) == (onnx is None):
+            raise ValueError("give the torch net or the exported network (onnx), one of them")
+        self.net = None if net is None else net.eval()
+        self.onnx = onnx
+        self.runtime = "torch" if onnx is None else "onnx"
         self.temperature = float(temperature)
-        self.crop = crop or CropParameters(colour=net.in_channels == 6)
-        if self.crop.channels != net.in_channels:
-            raise ValueError(f"crops have {self.crop.channels} channels, the net takes {net.in_channels}")
+        channels = net.in_channels if net is not None else int(onnx.session.get_inputs()[0].shape[1])
+        self.crop = crop or CropParameters(colour=channels == 6)
+        if self.crop.channels != channels:
+            raise ValueError(f"crops have {self.crop.channels} channels, the net takes {channels}")
         self.symmetric = symmetric
 
     def logits(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
         """Raw logits per visit (what :func:`~ltodo.topology.calibration.fit_temperature` takes)."""
         if not visits:
             return np.zeros(0)
-        x = torch.from_numpy(visit_crops(image, trace, visits, self.crop))
+        x = visit_crops(image, trace, visits, self.crop)
+        if self.onnx is not None:
+            if not self.symmetric:
+                return self.onnx(x).astype(np.float64)
+            # the four views of symmetric_logits in one batch, summed in the same order
+            z = self.onnx(np.concatenate([x, x[..., ::-1], x[..., ::-1, :], x[..., ::-1, ::-1]]))
+            z = z.reshape(4, len(x))
+            return (np.float32(0.25) * (z[0] + z[1] + z[2] + z[3])).astype(np.float64)
         with torch.no_grad():
-            z = symmetric_logits(self.net, x) if self.symmetric else self.net(x)
+            t = torch.from_numpy(x)
+            z = symmetric_logits(self.net, t) if self.symmetric else self.net(t)
         return z.double().numpy()
 
     def p_over(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
@@ -239,6 +254,8 @@ class CnnClassifier:
 
     def save(self, path: str | Path) -> None:
         """Weights, net shape, temperature and crop parameters in one file."""
+        if self.net is None:
+            raise ValueError("an exported (onnx) classifier has no torch weights to save")
         torch.save(
             {
                 "state_dict": self.net.state_dict(),
@@ -251,8 +268,16 @@ class CnnClassifier:
         )
 
     @classmethod
-    def load(cls, path: str | Path) -> CnnClassifier:
-        """A classifier saved by :meth:`save`; raises ``FileNotFoundError`` if there are no weights."""
+    def load(cls, path: str | Path, runtime: str = "torch", threads: int = 1) -> CnnClassifier:
+        """A classifier saved by :meth:`save`; raises ``FileNotFoundError`` if there are no weights.
+        ``runtime`` ``onnx``: the network exported from them (``classifier.onnx`` beside them),
+        in an onnxruntime session of ``threads`` threads."""
+        if check_runtime(runtime) == "onnx":
+            net = load_exported(path, "ltodo-classifier", threads)
+            cfg = net.config
+            return cls(
+                None, float(cfg["temperature"]), CropParameters(**cfg["crop"]), bool(cfg["symmetric"]), net
+            )
         blob = torch.load(str(path), map_location="cpu", weights_only=True)
         shape = blob.get("net", {"width": 16, "in_channels": 3})
         net = OverUnderNet(int(shape["width"]), int(shape["in_channels"]))

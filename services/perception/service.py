@@ -13,6 +13,7 @@ import logging
 
 import numpy as np
 
+from ltodo.onnx_runtime import check_runtime
 from ltodo.perception.pipeline import StartOffCable, trace_image
 from ltodo.perception.trace import Termination
 from ltodo_msgs import camera_pb2, common_pb2, trace_pb2
@@ -41,6 +42,9 @@ class PerceptionConfig(RuntimeConfig):
     tracer: str = setting("learned", "default tracer when a request leaves it unspecified: learned|analytic")
     weights: str = setting("", "learned tracer weights (default: models/tracer/tracer.pt)")
     max_steps: int = setting(400, "default step cap of a trace, steps")
+    runtime: str = setting(
+        "onnx", "where the networks run: onnx (models/*/*.onnx, `ltodo export onnx`) | torch (the weights)"
+    )
 
 
 class BadRequest(ValueError):
@@ -100,6 +104,7 @@ def handle(cfg: PerceptionConfig, req: trace_pb2.TraceRequest) -> trace_pb2.Trac
                 tracer=kind,
                 max_steps=req.max_steps or cfg.max_steps,
                 weights=cfg.weights or None,
+                runtime=cfg.runtime,
             )
         except StartOffCable as exc:
             raise BadRequest(common_pb2.ERROR_CODE_MALFORMED, str(exc)) from None
@@ -141,6 +146,7 @@ class Perception(Service):
         cfg = ctx.cfg
         if cfg.tracer not in KINDS:
             raise ValueError(f"tracer must be analytic or learned, got {cfg.tracer!r}")
+        check_runtime(cfg.runtime)
         ctx.details["tracer"] = cfg.tracer
         ctx.queryable("ltodo/perception/trace", lambda req: handle(cfg, req))
 

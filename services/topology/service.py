@@ -49,15 +49,19 @@ class TopologyConfig(RuntimeConfig):
         "over/under classifier weights (a CnnClassifier.save file; default: the shipped ones); empty: "
         "none, and requests whose cable crosses itself are answered ERROR_CODE_UNSUPPORTED",
     )
+    runtime: str = setting(
+        "onnx", "where the classifier runs: onnx (its .onnx beside the weights, `ltodo export onnx`) | torch"
+    )
 
 
-def load_classifier(path: str) -> OverUnderClassifier:
-    """The CNN classifier saved at ``path`` (imports torch only when asked to)."""
+def load_classifier(path: str, runtime: str = "onnx") -> OverUnderClassifier:
+    """The CNN classifier saved at ``path``, run by ``runtime`` (``onnx``: the network exported
+    beside the weights; ``torch``: the weights)."""
     if not Path(path).is_file():
         raise FileNotFoundError(f"over/under classifier weights not found: {path}")
     from ltodo.topology.classifier import CnnClassifier
 
-    return CnnClassifier.load(path)
+    return CnnClassifier.load(path, runtime=runtime)
 
 
 class BadRequest(ValueError):
@@ -198,7 +202,7 @@ class Topology(Service):
     def run(self, ctx: ServiceContext) -> None:
         path = getattr(ctx.cfg, "classifier", "")
         if self.classifier is None and path:
-            self.classifier = load_classifier(path)
+            self.classifier = load_classifier(path, getattr(ctx.cfg, "runtime", "onnx"))
         ctx.details["classifier"] = type(self.classifier).__name__ if self.classifier else "none"
         if self.classifier is not None:  # over/under of self-crossings needs the classifier
             self.capabilities = [*type(self).capabilities, "over_under"]

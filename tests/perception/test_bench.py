@@ -41,10 +41,14 @@ def test_report_has_every_tier():
     r = {
         "n": 1,
         "seed": 1000,
-        "tiers": {"multi2": {"analytic": row, "learned": row}},
+        "tiers": {"multi2": {"analytic": row, "learned": row, "learned_torch": row}},
         "timing": {
             "analytic_mean_trace_s": 0.1,
             "learned_mean_trace_s": 0.2,
+            "learned_median_trace_s": 0.2,
+            "torch_mean_trace_s": 0.4,
+            "torch_median_trace_s": 0.4,
+            "onnx_forward_ms": 0.3,
             "learned_mean_steps": 50,
             "tiny_forward_ms": 1.0,
             "tiny_parameters": 1,
@@ -57,6 +61,7 @@ def test_report_has_every_tier():
     }
     text = report(r)
     assert "| multi2 | 1 | 1/1 (100 %)" in text and "12.5x" in text
+    assert "learned (onnxruntime), full trace" in text and "learned (torch), full trace" in text
 
 
 def test_failures_are_told_apart():

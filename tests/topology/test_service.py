@@ -140,8 +140,18 @@ def test_classifier_weights_from_the_config(tmp_path):
 
     torch.manual_seed(0)
     CnnClassifier(OverUnderNet()).save(tmp_path / "ou.pt")
+    # Weights of one's own have no exported network until `ltodo export onnx`: the default
+    # runtime says so; the torch runtime serves them as they are.
+    with pytest.raises(FileNotFoundError, match="ltodo export onnx"):
+        start(
+            Topology(),
+            TopologyConfig(instance="o", classifier=str(tmp_path / "ou.pt")),
+            FakeBus(),
+            Registry.load(),
+        )
     bus = FakeBus()
-    start(Topology(), TopologyConfig(instance="t", classifier=str(tmp_path / "ou.pt")), bus, Registry.load())
+    cfg = TopologyConfig(instance="t", classifier=str(tmp_path / "ou.pt"), runtime="torch")
+    start(Topology(), cfg, bus, Registry.load())
     px, _ = to_pixels(trefoil(200))
     w, h = int(px[:, 0].max()) + 20, int(px[:, 1].max()) + 20
     img = camera_pb2.Image(width=w, height=h, format=camera_pb2.PIXEL_FORMAT_RGB8, data=bytes(w * h * 3))
