@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -42,6 +43,7 @@ from torch import nn
 from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.topology.trace_crossings import TraceVisit
 
+_SQUARE3 = np.ones((3, 3), np.uint8)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "classifier" / "classifier.pt"
 
 
@@ -157,13 +159,10 @@ def visit_crops(
         cv = -sn * rel[:, 0] + c * rel[:, 1] + half
         iu, iv = np.round(cu).astype(int), np.round(cv).astype(int)
         ok = (iu >= 0) & (iu < s) & (iv >= 0) & (iv < s)
-        line = np.zeros((s + 2, s + 2), dtype=np.float32)
-        line[iv[ok] + 1, iu[ok] + 1] = 1.0
-        grown = np.zeros((s, s), dtype=np.float32)
-        for dy in range(3):
-            for dx in range(3):
-                grown = np.maximum(grown, line[dy : dy + s, dx : dx + s])
-        out[k, 1] = grown
+        line = np.zeros((s, s), dtype=np.float32)
+        line[iv[ok], iu[ok]] = 1.0
+        # 1 px line grown to 3 px: a 3 x 3 dilation (zero beyond the crop, as before)
+        out[k, 1] = cv2.dilate(line, _SQUARE3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         out[k, 2] = marker
     return out
 

@@ -112,3 +112,38 @@ def test_plugs_into_the_pipeline():
     torch.manual_seed(2)
     state = analyze_traces([X], CnnClassifier(OverUnderNet()), image=image())
     assert len(state.crossings) == 2 and state.analysis.verdict.knot_type == "0_1"
+
+
+def test_trace_channel_dilation_reproduces_the_old_loop():
+    """The trace channel's 3 x 3 growth is cv2.dilate now; the numbers are those of the nine
+    shifted maxima it replaced (reference computed here from that loop, zero beyond the crop)."""
+    from ltodo.topology.trace_crossings import crossings_from_trace
+
+    trace = np.array([[10.0, 10.0], [60.0, 60.0], [60.0, 10.0], [10.0, 60.0]])
+    visits = crossings_from_trace(trace)
+    got = visit_crops(None, trace, visits)[:, 1]
+    s = got.shape[-1]
+    for k, v in enumerate(visits):
+        # the 1 px line as visit_crops draws it, grown the old way
+        import math
+
+        a = math.atan2(v.heading[1], v.heading[0])
+        a = (a + math.pi / 2) % math.pi - math.pi / 2
+        c, sn = math.cos(a), math.sin(a)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(trace, axis=0), axis=1))])
+        t0, t1 = max(v.arc - 16.0, 0.0), min(v.arc + 16.0, float(arc[-1]))
+        t = np.linspace(t0, t1, max(int((t1 - t0) / 0.5) + 2, 2))
+        dense = np.stack([np.interp(t, arc, trace[:, 0]), np.interp(t, arc, trace[:, 1])], axis=1)
+        rel = dense - v.xy
+        half = (s - 1) / 2.0
+        iu = np.round(c * rel[:, 0] + sn * rel[:, 1] + half).astype(int)
+        iv = np.round(-sn * rel[:, 0] + c * rel[:, 1] + half).astype(int)
+        ok = (iu >= 0) & (iu < s) & (iv >= 0) & (iv < s)
+        line = np.zeros((s + 2, s + 2), dtype=np.float32)
+        line[iv[ok] + 1, iu[ok] + 1] = 1.0
+        old = np.zeros((s, s), dtype=np.float32)
+        for dy in range(3):
+            for dx in range(3):
+                old = np.maximum(old, line[dy : dy + s, dx : dx + s])
+        assert old.sum() > 3 * 16
+        np.testing.assert_array_equal(got[k], old)
