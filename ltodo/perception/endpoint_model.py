@@ -39,11 +39,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.perception.mask import background, check_rgb
 from ltodo.training import Resumable
 
@@ -104,24 +106,34 @@ class EndpointNet(nn.Module):
 
 
 def downscale(rgb: np.ndarray) -> np.ndarray:
-    """(H // 4, W // 4, 3) float32 box-filtered image (integer sums: several times faster than a mean)."""
+    """(H // 4, W // 4, 3) float32 box-filtered image: the mean of each 4 x 4 pixel block
+    (``cv2.resize`` with ``INTER_AREA``, which is that mean at an integer factor)."""
     rgb = check_rgb(rgb)
     h, w = rgb.shape[0] // DOWN * DOWN, rgb.shape[1] // DOWN * DOWN
     if h < 4 * DOWN or w < 4 * DOWN:
         raise ValueError(f"image too small for the endpoint detector: {rgb.shape[1]} x {rgb.shape[0]}")
-    a = rgb[:h, :w].astype(np.uint16)
-    s = a[0::4] + a[1::4] + a[2::4] + a[3::4]
-    s = s[:, 0::4] + s[:, 1::4] + s[:, 2::4] + s[:, 3::4]
-    return s.astype(np.float32) / 16.0
+    a = np.ascontiguousarray(rgb[:h, :w], dtype=np.float32)
+    return cv2.resize(a, (w // DOWN, h // DOWN), interpolation=cv2.INTER_AREA)
+
+
+def features_np(rgb: np.ndarray) -> np.ndarray:
+    """(4, H // 4, W // 4) float32: R, G, B / 255 and colour distance from the table / 100 (<= 1.5).
+
+    The table colour is estimated on the 1/4-scale image itself (blocks of 12 px there), as the
+    shipped weights were trained with. Estimating it once for the image and sharing the cable
+    mask's full-resolution estimate would save about a millisecond, but the two differ where
+    cable covers a block (up to 0.36 in this channel), which moved detected ends by up to 2 px."""
+    small = downscale(rgb)
+    bg = background(np.clip(np.rint(small), 0, 255).astype(np.uint8), block=12)
+    d = small - bg
+    dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+    x = np.concatenate([small.transpose(2, 0, 1) / 255.0, np.clip(dist / 100.0, 0.0, 1.5)[None]])
+    return np.ascontiguousarray(x, dtype=np.float32)
 
 
 def features(rgb: np.ndarray) -> torch.Tensor:
-    """(4, H // 4, W // 4) float32: R, G, B / 255 and colour distance from the table / 100 (<= 1.5)."""
-    small = downscale(rgb)
-    bg = background(np.clip(np.rint(small), 0, 255).astype(np.uint8), block=12)
-    dist = np.sqrt(((small - bg) ** 2).sum(-1))
-    x = np.concatenate([small.transpose(2, 0, 1) / 255.0, np.clip(dist / 100.0, 0.0, 1.5)[None]])
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+    """:func:`features_np` as a tensor (training and the torch runtime)."""
+    return torch.from_numpy(features_np(rgb))
 
 
 def to_cells(points: np.ndarray) -> np.ndarray:
@@ -182,14 +194,30 @@ def _rotated_pass(model: nn.Module, x: torch.Tensor, out_hw: tuple[int, int]) ->
 class EndpointDetector:
     """Trained :class:`EndpointNet` with its config; ``detect`` gives free ends of a full image."""
 
-    def __init__(self, model: EndpointNet, cfg: EndpointConfig, params: DetectParams | None = None) -> None:
-        self.model = model.eval()
+    def __init__(
+        self,
+        model: EndpointNet | None,
+        cfg: EndpointConfig,
+        params: DetectParams | None = None,
+        onnx: OnnxModel | None = None,
+    ) -> None:
+        if (model is None) == (onnx is None):
+            raise ValueError("give the torch model or the exported network (onnx), one of them")
+        self.model = None if model is None else model.eval()
+        self.onnx = onnx
+        self.runtime = "torch" if onnx is None else "onnx"
         self.cfg = cfg
         self.params = params or DetectParams()
 
     @classmethod
-    def load(cls, path: str | Path, params: DetectParams | None = None) -> EndpointDetector:
-        """Weights written by :meth:`save` (FileNotFoundError / ValueError when missing or not ours)."""
+    def load(
+        cls, path: str | Path, params: DetectParams | None = None, runtime: str = "torch"
+    ) -> EndpointDetector:
+        """Weights written by :meth:`save` (FileNotFoundError / ValueError when missing or not ours);
+        ``runtime`` ``onnx``: the network exported from them (``endpoints.onnx`` beside them)."""
+        if check_runtime(runtime) == "onnx":
+            net = load_exported(path, "ltodo-endpoints", (params or DetectParams()).threads)
+            return cls(None, EndpointConfig(**net.config), params, onnx=net)
         ck = torch.load(Path(path), map_location="cpu", weights_only=False)
         if not isinstance(ck, dict) or ck.get("kind") != "ltodo-endpoints":
             raise ValueError(f"{path}: not an ltodo endpoint model")
@@ -200,15 +228,30 @@ class EndpointDetector:
 
     def save(self, path: str | Path) -> None:
         """Half-precision weights (keeps the file small) and the config."""
+        if self.model is None:
+            raise ValueError("an exported (onnx) detector has no torch weights to save")
         state = {k: v.half() for k, v in self.model.state_dict().items()}
         torch.save({"kind": "ltodo-endpoints", "config": asdict(self.cfg), "model": state}, Path(path))
 
-    @torch.inference_mode()
     def heatmaps(self, rgb: np.ndarray) -> torch.Tensor:
         """(2, ceil(H / 8), ceil(W / 8)) probabilities (cells of 8 x 8 px): free ends, plugged ends.
 
         With ``params.flip`` the mean of the image's and its 180-degree rotation's maps (fewer
         spurious peaks, twice the network time)."""
+        if self.onnx is not None:
+            x = features_np(rgb)
+            prob = self.onnx(x[None])[0]
+            if self.params.flip:
+                # as _rotated_pass: an even side padded by one, so the flipped cells line up
+                h, w = x.shape[-2:]
+                xp = np.pad(x, ((0, 0), (0, 1 - h % 2), (0, 1 - w % 2)))
+                back = self.onnx(np.ascontiguousarray(xp[:, ::-1, ::-1])[None])[0][:, ::-1, ::-1]
+                prob = 0.5 * (prob + back[:, : prob.shape[1], : prob.shape[2]])
+            return torch.from_numpy(np.ascontiguousarray(prob, dtype=np.float32))
+        return self._torch_heatmaps(rgb)
+
+    @torch.inference_mode()
+    def _torch_heatmaps(self, rgb: np.ndarray) -> torch.Tensor:
         x = features(rgb)
         n = torch.get_num_threads()
         torch.set_num_threads(self.params.threads)
