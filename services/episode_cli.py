@@ -102,22 +102,20 @@ def cmd_rerun(args: argparse.Namespace) -> int:
 
 def add_parsers(sub) -> None:
     """The three commands on the ``ltodo`` parser."""
-    p = sub.add_parser("viz", help="draw a frame of a recorded episode with what the policy saw and planned")
+    p = sub.add_parser("viz", help="a recorded frame drawn with what the policy saw")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--frame", type=int, default=1, help="which observed frame, from 1 (default 1)")
     p.add_argument("--episode", type=int, default=None, help="episode id in the file (default: the last)")
     p.add_argument("--out", type=Path, default=None, help="PNG to write (default: FILE-frameN.png)")
     p.set_defaults(func=cmd_viz)
 
-    p = sub.add_parser("report", help="the HTML report of a recorded episode (frames, decisions, timings)")
+    p = sub.add_parser("report", help="HTML report of a recorded episode")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--episode", type=int, default=None, help="episode id in the file (default: the last)")
     p.add_argument("--out", type=Path, default=None, help="HTML to write (default: FILE.html)")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser(
-        "rerun", help="re-run recorded episodes through today's perception, topology and policy; diff decisions"
-    )
+    p = sub.add_parser("rerun", help="re-run recorded episodes offline; diff the decisions")
     p.add_argument("files", type=Path, nargs="+", metavar="FILE.mcap")
     p.add_argument("--episode", type=int, default=None, help="episode id in each file (default: the last)")
     p.set_defaults(func=cmd_rerun)

@@ -42,8 +42,11 @@ class PerceptionConfig(RuntimeConfig):
     tracer: str = setting("learned", "default tracer when a request leaves it unspecified: learned|analytic")
     weights: str = setting("", "learned tracer weights (default: models/tracer/tracer.pt)")
     max_steps: int = setting(400, "default step cap of a trace, steps")
+    # torch by default: onnxruntime's outputs differ by ~3e-7, and the tracer's argmax on a
+    # saturated heatmap turns that into traces that drift (see tests/test_onnx_runtime.py); onnx
+    # becomes the default once `ltodo bench tracing` has measured it no worse
     runtime: str = setting(
-        "onnx", "where the networks run: onnx (models/*/*.onnx, `ltodo export onnx`) | torch (the weights)"
+        "torch", "where the networks run: torch (the weights) | onnx (models/*/*.onnx, `ltodo export onnx`)"
     )
 
 

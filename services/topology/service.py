@@ -49,12 +49,13 @@ class TopologyConfig(RuntimeConfig):
         "over/under classifier weights (a CnnClassifier.save file; default: the shipped ones); empty: "
         "none, and requests whose cable crosses itself are answered ERROR_CODE_UNSUPPORTED",
     )
+    # torch by default, like perception's tracer (same networks, same measured behaviour)
     runtime: str = setting(
-        "onnx", "where the classifier runs: onnx (its .onnx beside the weights, `ltodo export onnx`) | torch"
+        "torch", "where the classifier runs: torch | onnx (its .onnx beside the weights, `ltodo export onnx`)"
     )
 
 
-def load_classifier(path: str, runtime: str = "onnx") -> OverUnderClassifier:
+def load_classifier(path: str, runtime: str = "torch") -> OverUnderClassifier:
     """The CNN classifier saved at ``path``, run by ``runtime`` (``onnx``: the network exported
     beside the weights; ``torch``: the weights)."""
     if not Path(path).is_file():
@@ -202,7 +203,7 @@ class Topology(Service):
     def run(self, ctx: ServiceContext) -> None:
         path = getattr(ctx.cfg, "classifier", "")
         if self.classifier is None and path:
-            self.classifier = load_classifier(path, getattr(ctx.cfg, "runtime", "onnx"))
+            self.classifier = load_classifier(path, getattr(ctx.cfg, "runtime", "torch"))
         ctx.details["classifier"] = type(self.classifier).__name__ if self.classifier else "none"
         if self.classifier is not None:  # over/under of self-crossings needs the classifier
             self.capabilities = [*type(self).capabilities, "over_under"]
