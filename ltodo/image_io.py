@@ -79,14 +79,40 @@ def _read_bytes(path: str | Path) -> bytes:
     return data
 
 
+def _jpeg_scan_start(data: bytes) -> int | None:
+    """Offset of the first start-of-scan (SOS) marker of the main image, found by walking the
+    length-prefixed header segments (so an EXIF thumbnail's own markers inside APP1 are skipped);
+    None when the header itself is cut short or malformed."""
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            pos += 1
+            continue
+        if marker == 0xDA:
+            return pos
+        pos += 2 + int.from_bytes(data[pos + 2 : pos + 4], "big")
+    return None
+
+
 def _truncation(data: bytes) -> str | None:
-    """Why ``data`` looks cut short, or None. PNG must end with its IEND chunk and JPEG with its EOI
-    marker: libjpeg fills a cut JPEG with grey and OpenCV accepts it, so this is checked here."""
-    if data.startswith(PNG_MAGIC) and b"IEND" not in data[-12:]:
-        return "truncated PNG (no IEND chunk at the end)"
-    if data.startswith(JPEG_MAGIC) and b"\xff\xd9" not in data[-64:]:
-        # EOI may be followed by a little padding; a cut file has no EOI near its end.
-        return "truncated JPEG (no end-of-image marker)"
+    """Why ``data`` looks cut short, or None.
+
+    PNG: the IEND chunk (zero length, then ``IEND``) must be there; libpng reports a cut file too,
+    but only on stderr. JPEG: an end-of-image marker must follow the main image's first scan;
+    libjpeg fills a cut JPEG with grey and OpenCV returns it without complaint, so this check is the
+    only one. (Data after the end marker, such as the video of a "motion photo", is allowed.) No
+    library here answers "is this file complete", hence these few lines."""
+    if data.startswith(PNG_MAGIC) and b"\x00\x00\x00\x00IEND" not in data:
+        return "truncated PNG (no IEND chunk)"
+    if data.startswith(JPEG_MAGIC):
+        sos = _jpeg_scan_start(data)
+        if sos is None:
+            return "truncated JPEG (the header ends before the image data)"
+        if data.find(b"\xff\xd9", sos) < 0:
+            return "truncated JPEG (no end-of-image marker after the image data)"
     return None
 
 

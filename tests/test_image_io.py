@@ -176,3 +176,19 @@ def test_png_with_every_filter_type_reads_exactly(tmp_path):
     _cv_write(tmp_path / "f.png", img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
     assert _png_filter_types((tmp_path / "f.png").read_bytes(), img.shape[0]) == {0, 1, 2, 3, 4}
     assert np.array_equal(image_io.read_rgb(tmp_path / "f.png"), img)
+
+
+def test_jpeg_truncation_is_found_past_a_thumbnail_and_trailing_data_is_allowed(tmp_path, rgb):
+    jpg = image_io.encode(rgb, ".jpg")
+    thumb = image_io.encode(rgb[::4, ::4], ".jpg")  # a complete JPEG, EOI and all, inside an APP1 segment
+    app1 = b"\xff\xe1" + (len(thumb) + 2).to_bytes(2, "big") + thumb
+    with_thumb = jpg[:2] + app1 + jpg[2:]
+    assert np.array_equal(image_io.decode_rgb(with_thumb), image_io.decode_rgb(jpg))
+    with pytest.raises(image_io.ImageReadError, match="truncated JPEG"):
+        image_io.decode_rgb(with_thumb[: len(with_thumb) - 200])
+    with pytest.raises(image_io.ImageReadError, match="header ends"):
+        image_io.decode_rgb(jpg[:40])
+    motion_photo = jpg + b"\x00\x00\x00\x18ftypmp42" + bytes(500)  # a video appended after the EOI
+    assert image_io.decode_rgb(motion_photo).shape == rgb.shape
+    png = image_io.encode(rgb, ".png")
+    assert np.array_equal(image_io.decode_rgb(png + b"trailing"), rgb)
