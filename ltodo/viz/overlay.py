@@ -14,7 +14,8 @@ Conventions (the same as :class:`ltodo.perception.trace.TraceResult` and ``ltodo
   turns clockwise, because y points down. :func:`grasp_in_image` gets it from a base-frame yaw.
 
 Inputs are plain numpy arrays and the small dataclasses below (not protobuf): the caller converts a
-``ltodo_msgs.Crossing`` to a :class:`CrossingMark`, and so on. Points are checked first: a wrong
+``ltodo_msgs.Crossing`` to a :class:`CrossingMark`, and so on; :func:`crossing_marks` and
+:func:`knot_marks` do it for ``ltodo.topology`` results, :func:`grasp_in_image` for a base-frame grasp. Points are checked first: a wrong
 shape or a NaN raises ValueError naming the input, and nothing is drawn.
 
 >>> import numpy as np
@@ -395,3 +396,31 @@ def grasp_in_image(
     px = check_points(project(ends), "projected grasp", min_points=2)
     d = px[1] - px[0]
     return PlannedGrasp((float(px[0, 0]), float(px[0, 1])), math.atan2(d[1], d[0]), arm, kind)
+
+
+def crossing_marks(crossings: Sequence) -> list[CrossingMark]:
+    """One :class:`CrossingMark` per physical crossing from ``ltodo.topology.Crossing`` visits (or
+    anything with ``id``, ``over``, ``confidence`` and ``xy``): the first visit of each id in the
+    order given (so O/U says what the trace does when it first meets the crossing); visits whose
+    pixel is unknown (NaN ``xy``, e.g. crossings from a 3-D polyline) are left out."""
+    out: dict[int, CrossingMark] = {}
+    for c in crossings:
+        if int(c.id) in out or not np.isfinite(np.asarray(c.xy, dtype=float)).all():
+            continue
+        out[int(c.id)] = CrossingMark(
+            (float(c.xy[0]), float(c.xy[1])), bool(c.over), float(c.confidence), int(c.id)
+        )
+    return list(out.values())
+
+
+def knot_marks(knots: Sequence, crossings: Sequence) -> list[KnotMark]:
+    """:class:`KnotMark` of each ``ltodo.topology.PotentialKnot`` (``crossing_ids``, ``confidence``,
+    ``knot_type``), placed at the pixels of those crossings in ``crossings`` (the visits it was
+    found in); a knot none of whose crossings has a known pixel is left out."""
+    where = {m.id: m.pixel for m in crossing_marks(crossings)}
+    out = []
+    for k in knots:
+        pts = [where[i] for i in k.crossing_ids if i in where]
+        if pts:
+            out.append(KnotMark(np.array(pts, dtype=float), k.knot_type or "knot?", float(k.confidence)))
+    return out

@@ -207,3 +207,26 @@ def test_bad_marks_are_refused_by_name_and_change_nothing(canvas):
 def test_far_off_image_points_are_clipped_not_an_error(canvas):
     out = ov.draw_trace(canvas, np.array([[-1e12, 100.0], [1e12, 100.0]]))
     assert not np.array_equal(out[100], canvas[100])  # the visible part of the line is drawn
+
+
+def test_marks_from_topology_results():
+    from ltodo.topology.crossing import Crossing
+    from ltodo.topology.knots import PotentialKnot
+
+    visits = [
+        Crossing(0, False, 0.9, (10.0, 20.0)),
+        Crossing(1, True, 0.7, (30.0, 40.0)),
+        Crossing(0, True, 0.9, (10.0, 20.0)),
+        Crossing(2, True, 0.8),  # no pixel (from a 3-D polyline): left out
+        Crossing(1, False, 0.7, (30.0, 40.0)),
+    ]
+    marks = ov.crossing_marks(visits)
+    assert marks == [
+        ov.CrossingMark((10.0, 20.0), False, 0.9, 0),
+        ov.CrossingMark((30.0, 40.0), True, 0.7, 1),
+    ]
+    knot = PotentialKnot(0, 2, 0, 4, (0, 1, 2), 0.63, True, "3_1")
+    (mark,) = ov.knot_marks([knot], visits)
+    assert mark.label == "3_1" and mark.confidence == pytest.approx(0.63)
+    assert mark.crossings.tolist() == [[10.0, 20.0], [30.0, 40.0]]
+    assert ov.knot_marks([PotentialKnot(0, 1, 0, 1, (2,), 0.8, None, None)], visits) == []
