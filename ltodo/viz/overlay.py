@@ -10,13 +10,14 @@ Conventions (the same as :class:`ltodo.perception.trace.TraceResult` and ``ltodo
 - the image is RGB and every colour here is an ``(r, g, b)`` triple in that order (OpenCV draws
   channel values as given, so no BGR swap is needed for drawing; only its colour maps are BGR and
   are converted here);
-- an angle in the image (:class:`PlannedGrasp`) is in radians from +x towards +y: on screen that
+- an angle in the image (:attr:`PlannedMark.yaw`) is in radians from +x towards +y: on screen that
   turns clockwise, because y points down. :func:`grasp_in_image` gets it from a base-frame yaw.
 
 Inputs are plain numpy arrays and the small dataclasses below (not protobuf): the caller converts a
 ``ltodo_msgs.Crossing`` to a :class:`CrossingMark`, and so on; :func:`crossing_marks` and
-:func:`knot_marks` do it for ``ltodo.topology`` results, :func:`grasp_in_image` for a base-frame grasp. Points are checked first: a wrong
-shape or a NaN raises ValueError naming the input, and nothing is drawn.
+:func:`knot_marks` do it for ``ltodo.topology`` results, :func:`grasp_in_image` for a base-frame
+grasp. Points are checked first: a wrong shape or a NaN raises ValueError naming the input, and the
+input image is never changed.
 
 >>> import numpy as np
 >>> img = np.zeros((60, 100, 3), np.uint8)
@@ -87,7 +88,7 @@ class KnotMark:
 
 
 @dataclass(frozen=True)
-class GraspPointMark:
+class GraspMark:
     """A cage or pinch point found by topology: ``kind`` is ``"cage"`` or ``"pinch"``; an optional
     ``pull`` direction (image-plane vector, any length) draws an arrow."""
 
@@ -97,14 +98,15 @@ class GraspPointMark:
 
 
 @dataclass(frozen=True)
-class PlannedGrasp:
-    """A planned grasp in the image: the tool point's pixel, the image-plane angle of the fingers'
-    closing axis (radians from +x towards +y), the arm (``"left"``/``"right"``) and the kind."""
+class PlannedMark:
+    """A planned gripper target in the image: the arm (``"left"``/``"right"``), its role in the
+    primitive (``cage``, ``pinch``, ``grasp``, ...: shown as text), the tool point's pixel and
+    ``yaw``, the image-plane angle of the fingers' closing axis (radians from +x towards +y)."""
 
-    pixel: tuple[float, float]
-    angle: float
     arm: str
-    kind: str = "pinch"
+    role: str
+    pixel: tuple[float, float]
+    yaw: float
 
 
 @dataclass
@@ -115,8 +117,8 @@ class Scene:
     endpoints: np.ndarray | None = None
     crossings: Sequence[CrossingMark] = ()
     knots: Sequence[KnotMark] = ()
-    grasp_points: Sequence[GraspPointMark] = ()
-    planned: Sequence[PlannedGrasp] = ()
+    grasps: Sequence[GraspMark] = ()
+    planned: Sequence[PlannedMark] = ()
     style: Style = field(default_factory=Style)
 
 
@@ -199,6 +201,8 @@ def trace_colours(n: int, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
 
 def _trace_into(img: np.ndarray, pts: np.ndarray, style: Style) -> None:
     lut = trace_colours(256, style.colormap)
+    if len(pts) == 0:  # a trace message with no points: nothing to draw
+        return
     if len(pts) == 1:
         cv2.circle(img, _ipt(pts[0]), style.trace_thickness, tuple(int(c) for c in lut[0]), -1, cv2.LINE_AA)
         return
@@ -237,7 +241,9 @@ def _crossing_colour(over: bool | None, style: Style) -> RGB:
     return style.unknown_colour if over is None else (style.over_colour if over else style.under_colour)
 
 
-def _crossing_into(img: np.ndarray, c: CrossingMark, k: int, style: Style) -> None:
+def _crossing_into(img: np.ndarray, c: CrossingMark, k: int, style: Style, line: int = 0) -> None:
+    """One crossing; ``line`` > 0 writes the label that many lines lower (the second visit of a
+    crossing given at the same pixel gets its own line instead of overwriting the first)."""
     (p,) = check_points(c.pixel, f"crossings[{k}].pixel")
     conf = _check_number(c.confidence, f"crossings[{k}].confidence", 0.0, 1.0)
     if c.over not in (True, False, None):
@@ -248,7 +254,17 @@ def _crossing_into(img: np.ndarray, c: CrossingMark, k: int, style: Style) -> No
     cv2.circle(img, centre, r, colour, 2, cv2.LINE_AA)
     letter = "?" if c.over is None else ("O" if c.over else "U")
     tag = f"{letter} {conf:.2f}" if c.id is None else f"#{c.id} {letter} {conf:.2f}"
-    _text(img, tag, (centre[0] + r + 2, centre[1] - r // 2), style, colour)
+    step = cv2.getTextSize(tag, cv2.FONT_HERSHEY_SIMPLEX, style.font_scale, 1)[0][1] + 5
+    _text(img, tag, (centre[0] + r + 2, centre[1] - r // 2 + line * step), style, colour)
+
+
+def _crossings_into(img: np.ndarray, crossings: Sequence[CrossingMark], style: Style) -> None:
+    lines: dict[tuple[int, int], int] = {}
+    for k, c in enumerate(crossings):
+        (p,) = check_points(c.pixel, f"crossings[{k}].pixel")
+        key = _ipt(p)
+        _crossing_into(img, c, k, style, lines.get(key, 0))
+        lines[key] = lines.get(key, 0) + 1
 
 
 def _knot_into(img: np.ndarray, knot: KnotMark, k: int, style: Style) -> None:
@@ -265,17 +281,17 @@ def _knot_into(img: np.ndarray, knot: KnotMark, k: int, style: Style) -> None:
     _text(img, label, (lo[0], lo[1] - 4 if above else hi[1] + th + 4), style, style.knot_colour)
 
 
-def _grasp_point_into(img: np.ndarray, g: GraspPointMark, k: int, style: Style) -> None:
-    (p,) = check_points(g.pixel, f"grasp_points[{k}].pixel")
+def _grasp_into(img: np.ndarray, g: GraspMark, k: int, style: Style) -> None:
+    (p,) = check_points(g.pixel, f"grasps[{k}].pixel")
     if g.kind not in ("cage", "pinch"):
-        raise ValueError(f"overlay: grasp_points[{k}].kind must be 'cage' or 'pinch', got {g.kind!r}")
+        raise ValueError(f"overlay: grasps[{k}].kind must be 'cage' or 'pinch', got {g.kind!r}")
     colour = style.cage_colour if g.kind == "cage" else style.pinch_colour
     marker = cv2.MARKER_SQUARE if g.kind == "cage" else cv2.MARKER_DIAMOND
     c = _ipt(p)
     cv2.drawMarker(img, c, style.outline_colour, marker, style.marker_size, 4, cv2.LINE_AA)
     cv2.drawMarker(img, c, colour, marker, style.marker_size, 2, cv2.LINE_AA)
     if g.pull is not None:
-        (d,) = check_points(g.pull, f"grasp_points[{k}].pull")
+        (d,) = check_points(g.pull, f"grasps[{k}].pull")
         n = float(np.linalg.norm(d))
         if n > 0:
             tip = p + d / n * style.arrow_length
@@ -283,9 +299,9 @@ def _grasp_point_into(img: np.ndarray, g: GraspPointMark, k: int, style: Style) 
     _text(img, g.kind, (c[0] + style.marker_size // 2 + 3, c[1] + style.marker_size // 2 + 10), style, colour)
 
 
-def _planned_into(img: np.ndarray, g: PlannedGrasp, k: int, style: Style) -> None:
+def _planned_into(img: np.ndarray, g: PlannedMark, k: int, style: Style) -> None:
     (p,) = check_points(g.pixel, f"planned[{k}].pixel")
-    a = _check_number(g.angle, f"planned[{k}].angle")
+    a = _check_number(g.yaw, f"planned[{k}].yaw")
     c = _ipt(p)
     d = np.array([math.cos(a), math.sin(a)]) * style.arrow_length / 2
     # The closing axis as a double-headed arrow (a parallel gripper is symmetric), the tool point a cross.
@@ -295,7 +311,7 @@ def _planned_into(img: np.ndarray, g: PlannedGrasp, k: int, style: Style) -> Non
         cv2.arrowedLine(img, c, tip, style.grasp_colour, 2, cv2.LINE_AA, 0, 0.3)
     cv2.drawMarker(img, c, style.outline_colour, cv2.MARKER_CROSS, style.marker_size, 4, cv2.LINE_AA)
     cv2.drawMarker(img, c, style.grasp_colour, cv2.MARKER_CROSS, style.marker_size, 2, cv2.LINE_AA)
-    _text(img, f"{g.arm} {g.kind}", (c[0] + 6, c[1] - style.arrow_length // 2 - 4), style, style.grasp_colour)
+    _text(img, f"{g.arm} {g.role}", (c[0] + 6, c[1] - style.arrow_length // 2 - 4), style, style.grasp_colour)
 
 
 # ---------------------------------------------------------------- public drawing calls (copy in, copy out)
@@ -303,9 +319,10 @@ def _planned_into(img: np.ndarray, g: PlannedGrasp, k: int, style: Style) -> Non
 
 def draw_trace(image: np.ndarray, points: np.ndarray, style: Style = Style()) -> np.ndarray:
     """``image`` with the path ``points`` ((N, 2) (x, y)) coloured from start to end along
-    ``style.colormap`` (by arc length; the default TURBO runs blue to red), over a dark outline."""
+    ``style.colormap`` (by arc length; the default TURBO runs blue to red), over a dark outline.
+    An empty path draws nothing; a single point is a dot in the start colour."""
     img = check_image(image).copy()
-    _trace_into(img, check_points(points, "trace"), style)
+    _trace_into(img, check_points(points, "trace", min_points=0), style)
     return img
 
 
@@ -320,10 +337,10 @@ def draw_crossings(
     image: np.ndarray, crossings: Sequence[CrossingMark], style: Style = Style()
 ) -> np.ndarray:
     """``image`` with a ring at each crossing (over: ``style.over_colour``, under: ``under_colour``)
-    and its label, ``O 0.93`` / ``U 0.71`` / ``? 0.50`` (with ``#id`` first when given)."""
+    and its label, ``O 0.93`` / ``U 0.71`` / ``? 0.50`` (with ``#id`` first when given); marks at
+    the same pixel (both visits of one crossing) get their labels on successive lines."""
     img = check_image(image).copy()
-    for k, c in enumerate(crossings):
-        _crossing_into(img, c, k, style)
+    _crossings_into(img, crossings, style)
     return img
 
 
@@ -335,19 +352,17 @@ def draw_knots(image: np.ndarray, knots: Sequence[KnotMark], style: Style = Styl
     return img
 
 
-def draw_grasp_points(
-    image: np.ndarray, points: Sequence[GraspPointMark], style: Style = Style()
-) -> np.ndarray:
+def draw_grasps(image: np.ndarray, points: Sequence[GraspMark], style: Style = Style()) -> np.ndarray:
     """``image`` with cage points as squares and pinch points as diamonds, labelled, with the pull arrow."""
     img = check_image(image).copy()
     for k, g in enumerate(points):
-        _grasp_point_into(img, g, k, style)
+        _grasp_into(img, g, k, style)
     return img
 
 
-def draw_planned_grasp(image: np.ndarray, grasp: PlannedGrasp, style: Style = Style()) -> np.ndarray:
+def draw_planned(image: np.ndarray, grasp: PlannedMark, style: Style = Style()) -> np.ndarray:
     """``image`` with the planned grasp: a cross at the tool point, a double arrow along the fingers'
-    closing axis and ``"<arm> <kind>"``."""
+    closing axis and ``"<arm> <role>"``."""
     img = check_image(image).copy()
     _planned_into(img, grasp, 0, style)
     return img
@@ -358,22 +373,35 @@ def draw(image: np.ndarray, scene: Scene) -> np.ndarray:
     grasp points, planned grasps. A bad mark raises ValueError (naming it) and the input image is
     never touched: drawing happens on a copy, which is dropped."""
     img = check_image(image).copy()
-    traces = [check_points(t, f"traces[{i}]") for i, t in enumerate(scene.traces)]
+    traces = [check_points(t, f"traces[{i}]", min_points=0) for i, t in enumerate(scene.traces)]
     ends = None if scene.endpoints is None else check_points(scene.endpoints, "endpoints", min_points=0)
     st = scene.style
     for t in traces:
         _trace_into(img, t, st)
     for k, knot in enumerate(scene.knots):
         _knot_into(img, knot, k, st)
-    for k, c in enumerate(scene.crossings):
-        _crossing_into(img, c, k, st)
+    _crossings_into(img, scene.crossings, st)
     if ends is not None:
         _endpoints_into(img, ends, st)
-    for k, g in enumerate(scene.grasp_points):
-        _grasp_point_into(img, g, k, st)
+    for k, g in enumerate(scene.grasps):
+        _grasp_into(img, g, k, st)
     for k, g in enumerate(scene.planned):
         _planned_into(img, g, k, st)
     return img
+
+
+def draw_overlay(
+    image: np.ndarray,
+    traces: Sequence[np.ndarray] = (),
+    endpoints: np.ndarray | None = None,
+    crossings: Sequence[CrossingMark] = (),
+    knots: Sequence[KnotMark] = (),
+    grasps: Sequence[GraspMark] = (),
+    planned: Sequence[PlannedMark] = (),
+    style: Style = Style(),
+) -> np.ndarray:
+    """:func:`draw` with the scene given as keywords."""
+    return draw(image, Scene(traces, endpoints, crossings, knots, grasps, planned, style))
 
 
 def grasp_in_image(
@@ -381,13 +409,13 @@ def grasp_in_image(
     position: Sequence[float],
     yaw: float,
     arm: str,
-    kind: str = "pinch",
+    role: str = "pinch",
     reach: float = 0.03,
-) -> PlannedGrasp:
-    """A :class:`PlannedGrasp` from a base-frame grasp (``position`` in metres, ``yaw`` of the closing
+) -> PlannedMark:
+    """A :class:`PlannedMark` from a base-frame grasp (``position`` in metres, ``yaw`` of the closing
     axis about base z, as in ``ltodo.policy.actions.GraspPose``): ``project`` maps (N, 3) base-frame
-    points to (N, 2) pixels (e.g. ``PinholeCamera.project``); the image angle is that of the
-    projected segment from the position to ``reach`` metres along the closing axis."""
+    points to (N, 2) pixels (e.g. ``PinholeCamera.project``); the image yaw is that of the projected
+    segment from the position to ``reach`` metres along the closing axis."""
     pos = np.asarray(position, dtype=np.float64).reshape(3)
     yaw = _check_number(yaw, "yaw")
     if not np.isfinite(pos).all():
@@ -395,7 +423,7 @@ def grasp_in_image(
     ends = np.stack([pos, pos + reach * np.array([math.cos(yaw), math.sin(yaw), 0.0])])
     px = check_points(project(ends), "projected grasp", min_points=2)
     d = px[1] - px[0]
-    return PlannedGrasp((float(px[0, 0]), float(px[0, 1])), math.atan2(d[1], d[0]), arm, kind)
+    return PlannedMark(arm, role, (float(px[0, 0]), float(px[0, 1])), math.atan2(d[1], d[0]))
 
 
 def crossing_marks(crossings: Sequence) -> list[CrossingMark]:

@@ -93,20 +93,20 @@ def test_knot_crossings_are_highlighted_and_boxed(canvas):
 
 
 def test_cage_and_pinch_points_have_distinct_markers(canvas):
-    cage = ov.draw_grasp_points(canvas, [ov.GraspPointMark("cage", (100.0, 100.0))])
-    pinch = ov.draw_grasp_points(canvas, [ov.GraspPointMark("pinch", (100.0, 100.0))])
+    cage = ov.draw_grasps(canvas, [ov.GraspMark("cage", (100.0, 100.0))])
+    pinch = ov.draw_grasps(canvas, [ov.GraspMark("pinch", (100.0, 100.0))])
     h = STYLE.marker_size // 2
     assert _close(cage[100 + h, 100 + h], STYLE.cage_colour)  # a square has corners
     assert np.array_equal(pinch[100 + h, 100 + h], canvas[100 + h, 100 + h])  # a diamond does not
     assert _close(pinch[100, 100 + h], STYLE.pinch_colour)  # it has points on the axes
-    pulled = ov.draw_grasp_points(canvas, [ov.GraspPointMark("cage", (100.0, 100.0), pull=(0.0, -3.0))])
+    pulled = ov.draw_grasps(canvas, [ov.GraspMark("cage", (100.0, 100.0), pull=(0.0, -3.0))])
     tip = 100 - STYLE.arrow_length + 3
     assert _close(pulled[tip, 100], STYLE.cage_colour) and np.array_equal(cage[tip, 100], canvas[tip, 100])
 
 
 def test_planned_grasp_arrow_follows_the_angle_and_names_the_arm(canvas):
     angle = math.radians(30)
-    out = ov.draw_planned_grasp(canvas, ov.PlannedGrasp((150.0, 110.0), angle, "left"))
+    out = ov.draw_planned(canvas, ov.PlannedMark("left", "pinch", (150.0, 110.0), angle))
     r = 0.75 * STYLE.arrow_length / 2
     d = np.array([math.cos(angle), math.sin(angle)])
     for sign in (1, -1):  # along the closing axis both ways (a parallel gripper is symmetric)
@@ -114,7 +114,7 @@ def test_planned_grasp_arrow_follows_the_angle_and_names_the_arm(canvas):
         assert _close(out[y, x], STYLE.grasp_colour), (sign, out[y, x])
     x, y = np.rint(np.array([150.0, 110.0]) + r * np.array([-d[1], d[0]])).astype(int)
     assert np.array_equal(out[y, x], canvas[y, x])  # nothing across it
-    right = ov.draw_planned_grasp(canvas, ov.PlannedGrasp((150.0, 110.0), angle, "right"))
+    right = ov.draw_planned(canvas, ov.PlannedMark("right", "pinch", (150.0, 110.0), angle))
     assert not np.array_equal(out, right)  # the arm's name is written
 
 
@@ -125,9 +125,9 @@ def test_grasp_in_image_turns_a_base_yaw_into_an_image_angle():
         return np.column_stack([500 + 1000 * p[:, 0], 400 - 1000 * p[:, 1]])
 
     g = ov.grasp_in_image(project, (0.1, 0.2, 0.05), 0.0, "right", "cage")
-    assert g.pixel == pytest.approx((600.0, 200.0)) and g.angle == pytest.approx(0.0)
-    assert g.arm == "right" and g.kind == "cage"
-    assert ov.grasp_in_image(project, (0, 0, 0), math.pi / 2, "left").angle == pytest.approx(-math.pi / 2)
+    assert g.pixel == pytest.approx((600.0, 200.0)) and g.yaw == pytest.approx(0.0)
+    assert g.arm == "right" and g.role == "cage"
+    assert ov.grasp_in_image(project, (0, 0, 0), math.pi / 2, "left").yaw == pytest.approx(-math.pi / 2)
     with pytest.raises(ValueError, match="not finite"):
         ov.grasp_in_image(project, (0, math.nan, 0), 0.0, "left")
 
@@ -139,19 +139,23 @@ def test_draw_composes_everything_and_never_touches_the_input(canvas):
         endpoints=np.array([[20.0, 20.0], [280.0, 180.0]]),
         crossings=[ov.CrossingMark((150.0, 100.0), True, 0.9, id=3)],
         knots=[ov.KnotMark(np.array([[150.0, 100.0]]), "3_1")],
-        grasp_points=[ov.GraspPointMark("pinch", (100.0, 70.0))],
-        planned=[ov.PlannedGrasp((200.0, 130.0), 1.0, "right", "pinch")],
+        grasps=[ov.GraspMark("pinch", (100.0, 70.0))],
+        planned=[ov.PlannedMark("right", "pinch", (200.0, 130.0), 1.0)],
     )
     out = ov.draw(canvas, scene)
     assert out is not canvas and np.array_equal(canvas, before)
+    keywords = {
+        k: getattr(scene, k) for k in ("traces", "endpoints", "crossings", "knots", "grasps", "planned")
+    }
+    assert np.array_equal(ov.draw_overlay(canvas, **keywords), out)
     assert _close(out[100, 150 + STYLE.crossing_radius], STYLE.over_colour)
     for fn, arg in [
         (ov.draw_trace, scene.traces[0]),
         (ov.draw_endpoints, scene.endpoints),
         (ov.draw_crossings, scene.crossings),
         (ov.draw_knots, scene.knots),
-        (ov.draw_grasp_points, scene.grasp_points),
-        (ov.draw_planned_grasp, scene.planned[0]),
+        (ov.draw_grasps, scene.grasps),
+        (ov.draw_planned, scene.planned[0]),
     ]:
         drawn = fn(canvas, arg)
         assert np.array_equal(canvas, before) and not np.array_equal(drawn, canvas), fn.__name__
@@ -177,15 +181,15 @@ def test_bad_marks_are_refused_by_name_and_change_nothing(canvas):
     cases = [
         (lambda: ov.draw_trace(canvas, nan_trace), "trace point 1 is not finite"),
         (lambda: ov.draw_trace(canvas, np.zeros((4, 3))), r"\(N, 2\)"),
-        (lambda: ov.draw_trace(canvas, np.zeros((0, 2))), "at least 1"),
+        (lambda: ov.draw_knots(canvas, [ov.KnotMark(np.zeros((0, 2)))]), "at least 1"),
         (lambda: ov.draw_trace(canvas, "abc"), "must be numbers"),
         (lambda: ov.draw_endpoints(canvas, np.array([[np.inf, 1.0]])), "endpoints point 0 is not finite"),
         (lambda: ov.draw_crossings(canvas, [ov.CrossingMark((1.0, 1.0), True, 1.5)]), "confidence"),
         (lambda: ov.draw_crossings(canvas, [ov.CrossingMark((np.nan, 1.0), True, 0.9)]), "not finite"),
         (lambda: ov.draw_crossings(canvas, [ov.CrossingMark((1.0, 1.0), "yes", 0.9)]), "over must be"),
         (lambda: ov.draw_knots(canvas, [ov.KnotMark(np.zeros((0, 2)))]), "knots\\[0\\].crossings"),
-        (lambda: ov.draw_grasp_points(canvas, [ov.GraspPointMark("grab", (1.0, 1.0))]), "'cage' or 'pinch'"),
-        (lambda: ov.draw_planned_grasp(canvas, ov.PlannedGrasp((1.0, 1.0), math.nan, "left")), "angle"),
+        (lambda: ov.draw_grasps(canvas, [ov.GraspMark("grab", (1.0, 1.0))]), "'cage' or 'pinch'"),
+        (lambda: ov.draw_planned(canvas, ov.PlannedMark("left", "cage", (1.0, 1.0), math.nan)), "yaw"),
         (
             lambda: ov.draw(
                 canvas,
@@ -202,6 +206,13 @@ def test_bad_marks_are_refused_by_name_and_change_nothing(canvas):
         with pytest.raises(ValueError, match=why):
             call()
         assert np.array_equal(canvas, before)
+
+
+def test_an_empty_trace_draws_nothing_and_one_point_is_a_dot(canvas):
+    assert np.array_equal(ov.draw_trace(canvas, np.zeros((0, 2))), canvas)
+    assert np.array_equal(ov.draw(canvas, ov.Scene(traces=[np.zeros((0, 2))])), canvas)
+    dot = ov.draw_trace(canvas, np.array([[50.0, 60.0]]))
+    assert _close(dot[60, 50], ov.trace_colours(1)[0])
 
 
 def test_far_off_image_points_are_clipped_not_an_error(canvas):
@@ -230,3 +241,15 @@ def test_marks_from_topology_results():
     assert mark.label == "3_1" and mark.confidence == pytest.approx(0.63)
     assert mark.crossings.tolist() == [[10.0, 20.0], [30.0, 40.0]]
     assert ov.knot_marks([PotentialKnot(0, 1, 0, 1, (2,), 0.8, None, None)], visits) == []
+
+
+def test_both_visits_of_a_crossing_get_their_own_label_line(canvas):
+    one = ov.draw_crossings(canvas, [ov.CrossingMark((100.0, 100.0), True, 0.9)])
+    both = ov.draw_crossings(
+        canvas, [ov.CrossingMark((100.0, 100.0), True, 0.9), ov.CrossingMark((100.0, 100.0), False, 0.9)]
+    )
+    r = STYLE.crossing_radius
+    label_row = (slice(80, 98), slice(100 + r + 5, 200))
+    assert np.array_equal(both[label_row], one[label_row])  # the first label is not overwritten
+    below = (slice(100, 115), slice(100 + r + 5, 200))
+    assert np.array_equal(one[below], canvas[below]) and not np.array_equal(both[below], canvas[below])
