@@ -43,7 +43,7 @@ class ViewStep:
 
     def planned(self):
         """The grasps of the first primitive chosen on this frame (what the robot was sent), as
-        :class:`ltodo.viz.overlay.PlannedGrasp` in this frame's pixels."""
+        :class:`ltodo.viz.overlay.PlannedMark` in this frame's pixels."""
         from ltodo.viz import overlay as O
 
         cmd = next((d.command for d in self.decisions if d.HasField("command")), None)
@@ -148,14 +148,14 @@ def draw_step(step: ViewStep) -> np.ndarray:
         for g in reply.grasps:
             if g.kind in kinds:
                 pull = (g.pull_direction.x, g.pull_direction.y) if (g.pull_direction.x or g.pull_direction.y) else None
-                grasps.append(O.GraspPointMark(kinds[g.kind], (g.pixel.x, g.pixel.y), pull))
+                grasps.append(O.GraspMark(kinds[g.kind], (g.pixel.x, g.pixel.y), pull))
     ends = [t[0] for t in traces] + [t[-1] for t in traces if len(t) > 1]
     scene = O.Scene(
         traces=[t for t in traces if len(t) >= 2],
         endpoints=np.array(ends).reshape(-1, 2) if ends else None,
         crossings=crossings,
         knots=knots,
-        grasp_points=grasps,
+        grasps=grasps,
         planned=step.planned(),
     )
     return O.draw(rgb, scene)
