@@ -5,16 +5,19 @@
 # which episodes changed. Each line below: file name, scenario, seed, action budget.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-LTODO=${LTODO:-.venv/bin/ltodo}
+LTODO=${LTODO:-.venv/bin/ltodo}  # a command line (word-split), e.g. "python -m services.cli"
 out=tests/replay/episodes
 mkdir -p "$out"
+# the replay plays frames, decisions and robot answers; the 250 Hz joint streams are left out so
+# that each file stays small
+export LTODO_SKIP=ltodo/executor/setpoint,ltodo/sim/robot_state,ltodo/sim/clock
 while read -r name scenario seed actions; do
   [ -z "$name" ] && continue
   run=$(mktemp -d)
   echo "record-replays: $name ($scenario seed $seed, $actions actions)"
   # the episode's own verdict does not matter here (a failed untangling is as good a test), so
   # its exit status is not checked; a missing recording is
-  "$LTODO" episode --scenario "$scenario" --seed "$seed" --max-actions "$actions" --run-dir "$run" \
+  $LTODO episode --scenario "$scenario" --seed "$seed" --max-actions "$actions" --run-dir "$run" \
     --port "${LTODO_RECORD_PORT:-7491}" > "$run/episode.log" 2>&1 || true
   file=$(ls "$run"/recordings/ltodo-*-ep1-*.mcap 2>/dev/null | head -1)
   if [ -z "$file" ]; then

@@ -44,6 +44,11 @@ class RecorderConfig(RuntimeConfig):
         256.0, "payload waiting for the writer at most, MiB; beyond, new ones are dropped"
     )
     reports: bool = setting(True, "write each episode's HTML report next to its file when the file closes")
+    skip: str = setting(
+        "",
+        "comma-separated published keys not to record, e.g. the 250 Hz streams "
+        "ltodo/executor/setpoint,ltodo/sim/robot_state,ltodo/sim/clock (queries are always recorded)",
+    )
 
 
 def recorded_keys(registry: Registry) -> list[str]:
@@ -114,8 +119,13 @@ class Recorder(Service):
         self.reports = ReportWriter() if cfg.reports else None
         if self.reports is not None:
             self.writer.on_episode_closed = self.reports.submit
+        skip = {k.strip() for k in cfg.skip.split(",") if k.strip()}
+        unknown = skip - set(recorded_keys(ctx.registry))
+        if unknown:
+            raise ValueError(f"skip names keys that are not recorded publications: {', '.join(sorted(unknown))}")
         for key in recorded_keys(ctx.registry):
-            ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))
+            if key not in skip:
+                ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))
         ctx.subscribe(TAP_KEY, lambda msg, _k: self.writer.offer_exchange(msg), concrete_key=TAP_SUBSCRIPTION)
         status = ctx.publisher(STATUS_KEY)
         self._stop = threading.Event()

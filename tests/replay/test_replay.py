@@ -87,7 +87,11 @@ def test_a_perturbed_topology_changes_the_decision_and_is_caught(services_bus):
     recorded = episode_from_recording(open_recording(knotted[0]))
     result = replay(recorded, _NoKnotTopology(services_bus))
     assert not result.same
-    assert any("branch: recorded 'knot'" in line for line in result.differences), result.differences
+    # with no knot seen, the policy goes to verification where it acted on the knot
+    assert any("branch: recorded" in line and "replayed 'verify'" in line for line in result.differences), (
+        result.differences
+    )
+    assert any(line.startswith("replay stopped: primitive 1: recorded") for line in result.differences)
 
 
 def test_diff_names_the_field_and_both_values():
