@@ -197,9 +197,19 @@ def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None
         "policy outcome": outcome,
         "actions": str(status.actions),
     }
-    for group in view.metadata.values():
-        for k, v in group.items():
-            all_facts.setdefault(k, v)
+    meta = view.metadata
+    for k in ("scenario", "max_actions"):
+        if k in meta.get("ltodo.episode", {}):
+            all_facts.setdefault(k, meta["ltodo.episode"][k])
+    outcome_meta = meta.get("ltodo.outcome", {})
+    for k in ("reason", "message", "verified", "knot_type_seen"):
+        if outcome_meta.get(k):
+            all_facts.setdefault(k, outcome_meta[k])
+    if "commit" in meta.get("ltodo.code", {}):
+        all_facts["code"] = meta["ltodo.code"]["commit"]
+    recording = meta.get("ltodo.recording", {})
+    if recording:
+        all_facts["recorded"] = f"{recording.get('messages', '?')} messages, {recording.get('dropped', '0')} dropped"
     all_facts.update(facts or {})
     data = R.EpisodeReportData(title or f"Episode {status.episode_id}: {all_facts['task']}", all_facts)
     timings: dict[str, list[float]] = {"compute per action": []}
@@ -219,6 +229,7 @@ def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None
             R.ReportFrame(f"Frame {s.index} (step {obs.step if obs else '?'})", jpg.tobytes(), decisions=rows, caption=obs.reason if obs else "")
         )
     data.decisions_before = [_report_decision(d) for d in view.before]
+    data.appendix = {f"recording metadata: {k}": v for k, v in meta.items()}
     data.timings = {k: v for k, v in timings.items() if v}
     return data
 

@@ -50,6 +50,7 @@ class EpisodeReportData:
     frames: list[ReportFrame] = field(default_factory=list)
     decisions_before: list[ReportDecision] = field(default_factory=list)
     timings: dict[str, list[float]] = field(default_factory=dict)
+    appendix: dict[str, dict[str, str]] = field(default_factory=dict)  # folded away at the end
 
 
 STYLE = """
@@ -127,5 +128,8 @@ def render_html(data: EpisodeReportData) -> str:
         )
     if not data.frames:
         parts.append("<p>No frame was recorded.</p>")
+    for name, table in data.appendix.items():
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in table.items())
+        parts.append(f'<details><summary>{html.escape(name)}</summary><table class="facts">{rows}</table></details>')
     parts.append("</body></html>")
     return "\n".join(parts)
