@@ -32,7 +32,9 @@ from ltodo.perception.trace import TraceResult
 TRACERS = ("analytic", "learned")
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
 ENDPOINT_DETECTORS = ("auto", "learned", "analytic")
-DEFAULT_RUNTIME = "onnx"
+# torch, like the perception service: the benchmarks in BENCHMARKS.md were measured so, and
+# onnxruntime's last-bit differences make learned traces drift (tests/test_onnx_runtime.py)
+DEFAULT_RUNTIME = "torch"
 DEFAULT_ENDPOINT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "endpoints" / "endpoints.pt"
 
 
