@@ -40,7 +40,10 @@ def cmd_viz(args: argparse.Namespace) -> int:
         print(f"ltodo viz: {exc}", file=sys.stderr)
         return 2
     if not 1 <= args.frame <= len(view.steps):
-        print(f"ltodo viz: no frame {args.frame}: the episode has {len(view.steps)} (1..{len(view.steps)})", file=sys.stderr)
+        print(
+            f"ltodo viz: no frame {args.frame}: the episode has {len(view.steps)} (1..{len(view.steps)})",
+            file=sys.stderr,
+        )
         return 2
     step = view.steps[args.frame - 1]
     out = args.out or args.file.with_name(f"{args.file.stem}-frame{args.frame}.png")
@@ -48,7 +51,8 @@ def cmd_viz(args: argparse.Namespace) -> int:
         print(f"ltodo viz: could not write {out}", file=sys.stderr)
         return 2
     obs = step.observe
-    print(f"frame {args.frame} of {len(view.steps)} (step {obs.step if obs else '?'}): {obs.reason if obs else ''}")
+    where = f"step {obs.step}): {obs.reason}" if obs else "no observation)"
+    print(f"frame {args.frame} of {len(view.steps)} ({where}")
     for d in step.decisions:
         if d.branch != "observe":
             print(f"  {d.branch}: {d.reason}")

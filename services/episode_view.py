@@ -9,6 +9,7 @@ answers on each (``ltodo/topology/analyze`` exchanges) and every decision (``lto
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +56,10 @@ class ViewStep:
         kind = cmd.WhichOneof("primitive")
         if kind == "cage_pinch_dilation":
             c = cmd.cage_pinch_dilation
-            targets = [(arm_name.get(c.cage.arm, "?"), "cage", c.cage.pose), (arm_name.get(c.pinch.arm, "?"), "pinch", c.pinch.pose)]
+            targets = [
+                (arm_name.get(c.cage.arm, "?"), "cage", c.cage.pose),
+                (arm_name.get(c.pinch.arm, "?"), "pinch", c.pinch.pose),
+            ]
         elif kind in ("exposure_move", "perturbation"):
             g = getattr(cmd, kind).grasp
             targets = [(arm_name.get(g.arm, "?"), "pinch", g.pose)]
@@ -139,7 +143,9 @@ def draw_step(step: ViewStep) -> np.ndarray:
         for c in reply.crossings:
             if c.id not in shown:  # both visits of a crossing sit at one pixel: mark the first
                 shown.add(c.id)
-                crossings.append(O.CrossingMark((c.pixel.x, c.pixel.y), bool(c.over), float(c.confidence), int(c.id)))
+                crossings.append(
+                    O.CrossingMark((c.pixel.x, c.pixel.y), bool(c.over), float(c.confidence), int(c.id))
+                )
         for k in reply.knots:
             pts = [(c.pixel.x, c.pixel.y) for c in reply.crossings[k.first : k.last + 1]]
             if pts:
@@ -147,7 +153,11 @@ def draw_step(step: ViewStep) -> np.ndarray:
         kinds = {topology_pb2.GRASP_KIND_CAGE: "cage", topology_pb2.GRASP_KIND_PINCH: "pinch"}
         for g in reply.grasps:
             if g.kind in kinds:
-                pull = (g.pull_direction.x, g.pull_direction.y) if (g.pull_direction.x or g.pull_direction.y) else None
+                pull = (
+                    (g.pull_direction.x, g.pull_direction.y)
+                    if (g.pull_direction.x or g.pull_direction.y)
+                    else None
+                )
                 grasps.append(O.GraspMark(kinds[g.kind], (g.pixel.x, g.pixel.y), pull))
     ends = [t[0] for t in traces] + [t[-1] for t in traces if len(t) > 1]
     scene = O.Scene(
@@ -171,10 +181,8 @@ def _report_decision(d: policy_pb2.PolicyDecision) -> R.ReportDecision:
     timings = {}
     for kv in d.details:
         if kv.key in TIMING_DETAILS:
-            try:
+            with contextlib.suppress(ValueError):  # a detail that is not a number is no timing
                 timings[kv.key.removesuffix("_s")] = float(kv.value)
-            except ValueError:
-                pass
     error = ""
     if d.error.code or d.error.message:
         error = common_pb2.ErrorCode.Name(d.error.code).removeprefix("ERROR_CODE_")
@@ -184,7 +192,9 @@ def _report_decision(d: policy_pb2.PolicyDecision) -> R.ReportDecision:
     )
 
 
-def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None = None) -> R.EpisodeReportData:
+def report_data(
+    view: EpisodeView, title: str = "", facts: dict[str, str] | None = None
+) -> R.EpisodeReportData:
     """The report's page data: every step drawn, its decisions and the episode's timings."""
     import cv2
 
@@ -209,7 +219,9 @@ def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None
         all_facts["code"] = meta["ltodo.code"]["commit"]
     recording = meta.get("ltodo.recording", {})
     if recording:
-        all_facts["recorded"] = f"{recording.get('messages', '?')} messages, {recording.get('dropped', '0')} dropped"
+        all_facts["recorded"] = (
+            f"{recording.get('messages', '?')} messages, {recording.get('dropped', '0')} dropped"
+        )
     all_facts.update(facts or {})
     data = R.EpisodeReportData(title or f"Episode {status.episode_id}: {all_facts['task']}", all_facts)
     timings: dict[str, list[float]] = {"compute per action": []}
@@ -226,7 +238,12 @@ def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None
                 timings["compute per action"].append(r.compute_seconds)
         obs = s.observe
         data.frames.append(
-            R.ReportFrame(f"Frame {s.index} (step {obs.step if obs else '?'})", jpg.tobytes(), decisions=rows, caption=obs.reason if obs else "")
+            R.ReportFrame(
+                f"Frame {s.index} (step {obs.step if obs else '?'})",
+                jpg.tobytes(),
+                decisions=rows,
+                caption=obs.reason if obs else "",
+            )
         )
     data.decisions_before = [_report_decision(d) for d in view.before]
     data.appendix = {f"recording metadata: {k}": v for k, v in meta.items()}
@@ -234,7 +251,9 @@ def report_data(view: EpisodeView, title: str = "", facts: dict[str, str] | None
     return data
 
 
-def write_report(recording, out: str | Path, episode: int | None = None, facts: dict[str, str] | None = None) -> Path:
+def write_report(
+    recording, out: str | Path, episode: int | None = None, facts: dict[str, str] | None = None
+) -> Path:
     """Write the HTML report of an episode of an open recording; returns its path."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

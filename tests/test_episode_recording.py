@@ -28,7 +28,9 @@ def recorded(tmp_path_factory, executor_bin):
         stack.start(timeout=120)
         bus = ZenohBus.open("client", [stack.endpoint], [])
         try:
-            _result, status, decisions = EpisodeRunner(bus).run("D1", "overhand", 1, max_actions=1, timeout=3600)
+            _result, status, decisions = EpisodeRunner(bus).run(
+                "D1", "overhand", 1, max_actions=1, timeout=3600
+            )
         finally:
             bus.close()
     finally:

@@ -118,18 +118,24 @@ def render_html(data: EpisodeReportData) -> str:
         )
         parts.append(f'<h2 style="font-size:16px">Timings</h2><table class="timings">{rows}</table>')
     if data.decisions_before:
-        parts.append(f'<section class="frame"><h2>Before the first frame</h2>{_decisions_table(data.decisions_before)}</section>')
+        table = _decisions_table(data.decisions_before)
+        parts.append(f'<section class="frame"><h2>Before the first frame</h2>{table}</section>')
     for i, f in enumerate(data.frames, start=1):
         uri = f"data:{f.mime};base64,{base64.b64encode(f.image).decode('ascii')}"
         caption = f"<p>{html.escape(f.caption)}</p>" if f.caption else ""
+        title = html.escape(f.title)
         parts.append(
-            f'<section class="frame" id="frame-{i}"><h2>{html.escape(f.title)}</h2>'
-            f'<img src="{uri}" alt="{html.escape(f.title)}">{caption}{_decisions_table(f.decisions)}</section>'
+            f'<section class="frame" id="frame-{i}"><h2>{title}</h2>'
+            f'<img src="{uri}" alt="{title}">{caption}{_decisions_table(f.decisions)}</section>'
         )
     if not data.frames:
         parts.append("<p>No frame was recorded.</p>")
     for name, table in data.appendix.items():
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in table.items())
-        parts.append(f'<details><summary>{html.escape(name)}</summary><table class="facts">{rows}</table></details>')
+        rows = "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in table.items()
+        )
+        parts.append(
+            f'<details><summary>{html.escape(name)}</summary><table class="facts">{rows}</table></details>'
+        )
     parts.append("</body></html>")
     return "\n".join(parts)

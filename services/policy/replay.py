@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from google.protobuf.json_format import MessageToDict
 
 from ltodo.policy.base import EpisodeSpec, Ports, make
-from ltodo.policy.ports import Decision, Frame, ListLog, MotionOutcome
+from ltodo.policy.ports import Frame, ListLog, MotionOutcome
 from ltodo_msgs import camera_pb2, common_pb2, policy_pb2
 from services.policy.ports import (
     BusPerception,
@@ -63,7 +63,11 @@ class RecordedEpisode:
         out = []
         for d in self.decisions:
             if d.outcome and d.HasField("command"):
-                code = common_pb2.ErrorCode.Name(d.error.code).removeprefix("ERROR_CODE_") if d.error.code else ""
+                code = (
+                    common_pb2.ErrorCode.Name(d.error.code).removeprefix("ERROR_CODE_")
+                    if d.error.code
+                    else ""
+                )
                 out.append((MessageToDict(d.command), MotionOutcome(d.outcome, code, d.error.message)))
         return out
 
@@ -82,9 +86,7 @@ def episode_from_recording(recording, episode: int | None = None) -> RecordedEpi
             raise ReplayError(f"{recording.path}: no episode {episode} (recorded: {ids})")
         run = found[0]
     eid = run.reply.episode_id
-    decisions = [
-        m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid
-    ]
+    decisions = [m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid]
     if not decisions:
         raise ReplayError(f"{recording.path}: episode {eid} has no recorded decisions")
     stamps = {d.frame_stamp_ns for d in decisions if d.branch == "observe"}
@@ -111,7 +113,9 @@ class RecordedCamera:
 
     def capture(self) -> Frame:
         if self.taken >= len(self.frames):
-            raise Divergence(f"the policy asked for frame {self.taken + 1}; the recording has {len(self.frames)}")
+            raise Divergence(
+                f"the policy asked for frame {self.taken + 1}; the recording has {len(self.frames)}"
+            )
         frame = frame_from_proto(self.frames[self.taken])
         self.taken += 1
         return frame
@@ -127,7 +131,10 @@ class RecordedRobot:
     def run(self, action) -> MotionOutcome:
         asked = MessageToDict(command_for(action))
         if self.given >= len(self.answers):
-            raise Divergence(f"the policy ran primitive {self.given + 1} ({action.name}); {len(self.answers)} were recorded")
+            raise Divergence(
+                f"the policy ran primitive {self.given + 1} ({action.name}); "
+                f"{len(self.answers)} were recorded"
+            )
         recorded, outcome = self.answers[self.given]
         if not _close(recorded, asked):
             raise Divergence(

@@ -122,7 +122,9 @@ class Recorder(Service):
         skip = {k.strip() for k in cfg.skip.split(",") if k.strip()}
         unknown = skip - set(recorded_keys(ctx.registry))
         if unknown:
-            raise ValueError(f"skip names keys that are not recorded publications: {', '.join(sorted(unknown))}")
+            raise ValueError(
+                f"skip names keys that are not recorded publications: {', '.join(sorted(unknown))}"
+            )
         for key in recorded_keys(ctx.registry):
             if key not in skip:
                 ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))

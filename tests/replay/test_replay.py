@@ -82,7 +82,11 @@ class _NoKnotTopology(_ShiftedPerception):
 
 
 def test_a_perturbed_topology_changes_the_decision_and_is_caught(services_bus):
-    knotted = [p for p in EPISODES if any(d.branch == "knot" for d in episode_from_recording(open_recording(p)).decisions)]
+    knotted = [
+        p
+        for p in EPISODES
+        if any(d.branch == "knot" for d in episode_from_recording(open_recording(p)).decisions)
+    ]
     assert knotted, "no recorded episode acts on a knot"
     recorded = episode_from_recording(open_recording(knotted[0]))
     result = replay(recorded, _NoKnotTopology(services_bus))
@@ -100,7 +104,9 @@ def test_diff_names_the_field_and_both_values():
     a = policy_pb2.PolicyDecision(step=2, branch="knot", reason="3_1 at crossing 4")
     b = policy_pb2.PolicyDecision(step=2, branch="knot", reason="3_1 at crossing 5")
     lines = diff_decisions([a], [b])
-    assert lines == ["decision 1 (step 2, knot): reason: recorded '3_1 at crossing 4', replayed '3_1 at crossing 5'"]
+    assert lines == [
+        "decision 1 (step 2, knot): reason: recorded '3_1 at crossing 4', replayed '3_1 at crossing 5'"
+    ]
     assert diff_decisions([a], [a]) == []
     assert "1 decisions recorded, 0 replayed" in diff_decisions([a], [])
 

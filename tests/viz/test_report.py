@@ -24,11 +24,24 @@ def _frame_image(seed: int) -> np.ndarray:
 
 
 def _data(frames: int = 2) -> EpisodeReportData:
-    d = ReportDecision(1, 0, "knot", "3_1 <script>alert(1)</script>", "cage_pinch_dilation", "succeeded", "", 0.8, {"trace": 0.4})
+    d = ReportDecision(
+        1,
+        0,
+        "knot",
+        "3_1 <script>alert(1)</script>",
+        "cage_pinch_dilation",
+        "succeeded",
+        "",
+        0.8,
+        {"trace": 0.4},
+    )
     return EpisodeReportData(
         "Episode 1: untangle",
         {"scenario": "overhand", "seed": "1"},
-        [ReportFrame(f"Frame {i + 1}", _png(_frame_image(i)), "image/png", "seen", [d]) for i in range(frames)],
+        [
+            ReportFrame(f"Frame {i + 1}", _png(_frame_image(i)), "image/png", "seen", [d])
+            for i in range(frames)
+        ],
         timings={"compute per action": [0.8, 1.2]},
     )
 
@@ -70,7 +83,9 @@ def _locate(shot: np.ndarray, want: np.ndarray) -> tuple[int, int] | None:
     corner; None when nothing matches closely."""
     import cv2
 
-    res = cv2.matchTemplate(shot.astype(np.float32), want[:200, :200].astype(np.float32), cv2.TM_SQDIFF_NORMED)
+    res = cv2.matchTemplate(
+        shot.astype(np.float32), want[:200, :200].astype(np.float32), cv2.TM_SQDIFF_NORMED
+    )
     _min, _max, loc, _ = cv2.minMaxLoc(res)
     if _min > 0.01:
         return None
