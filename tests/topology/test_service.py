@@ -140,17 +140,17 @@ def test_classifier_weights_from_the_config(tmp_path):
 
     torch.manual_seed(0)
     CnnClassifier(OverUnderNet()).save(tmp_path / "ou.pt")
-    # Weights of one's own have no exported network until `ltodo export onnx`: the default
-    # runtime says so; the torch runtime serves them as they are.
+    # Weights of one's own have no exported network until `ltodo export onnx`: the onnx
+    # runtime says so; the torch runtime (the default) serves them as they are.
     with pytest.raises(FileNotFoundError, match="ltodo export onnx"):
         start(
             Topology(),
-            TopologyConfig(instance="o", classifier=str(tmp_path / "ou.pt")),
+            TopologyConfig(instance="o", classifier=str(tmp_path / "ou.pt"), runtime="onnx"),
             FakeBus(),
             Registry.load(),
         )
     bus = FakeBus()
-    cfg = TopologyConfig(instance="t", classifier=str(tmp_path / "ou.pt"), runtime="torch")
+    cfg = TopologyConfig(instance="t", classifier=str(tmp_path / "ou.pt"))
     start(Topology(), cfg, bus, Registry.load())
     px, _ = to_pixels(trefoil(200))
     w, h = int(px[:, 0].max()) + 20, int(px[:, 1].max()) + 20
