@@ -553,8 +553,15 @@ mod tests {
             tap: Some(false),
             ..Overrides::default()
         };
-        assert!(!NodeConfig::resolve(env(&[("LTODO_TAP", "1")]), &flags).unwrap().tap);
-        assert_eq!(from_env(&[("LTODO_TAP", "2")]).unwrap_err().source_name, "LTODO_TAP");
+        assert!(
+            !NodeConfig::resolve(env(&[("LTODO_TAP", "1")]), &flags)
+                .unwrap()
+                .tap
+        );
+        assert_eq!(
+            from_env(&[("LTODO_TAP", "2")]).unwrap_err().source_name,
+            "LTODO_TAP"
+        );
     }
 
     #[test]
