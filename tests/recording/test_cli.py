@@ -118,7 +118,16 @@ def test_replay_republishes_on_the_original_keys_at_the_recorded_times(router, r
         while len(got) < 6 and time.monotonic() < deadline:
             time.sleep(0.05)
         expected = [(m.topic, m.message) for m in open_recording(recording).messages()]
-        assert [(k, m) for k, m, _ in got] == expected
+
+        def per_key(pairs) -> dict[str, list]:
+            # one key's messages keep their order; across keys Zenoh (and this bus's one worker
+            # per subscription) promise none, so a --fast replay may interleave them
+            out: dict[str, list] = {}
+            for k, m, *_ in pairs:
+                out.setdefault(k, []).append(m)
+            return out
+
+        assert [(k, m) for k, m, _ in got] == expected, "paced: in the recorded order"
         # 0.6 s from the first setpoint to the last in the file; at twice the speed, 0.3 s (less
         # the arrival jitter of a loaded machine; a replay that did not wait takes milliseconds)
         times = [t for k, _m, t in got if k == "ltodo/executor/setpoint"]
@@ -130,7 +139,7 @@ def test_replay_republishes_on_the_original_keys_at_the_recorded_times(router, r
         deadline = time.monotonic() + 10
         while len(got) < 6 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert [(k, m) for k, m, _ in got] == expected
+        assert per_key(got) == per_key(expected)
     finally:
         bus.close()
 
