@@ -2,6 +2,7 @@
 
 ltodo episode            untangle a simulated cable on a local stack (started and stopped for you)
 ltodo experiment untangle --tier D1|D2|D3 --trials N --seed S   scored episodes -> EXPERIMENTS.md
+ltodo experiment inspect --tier A1|A2|A3 --trials N --seed S [--tracer T]   inspection, the same
 ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
@@ -224,8 +225,55 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return _with_stack(args, "episode", body)
 
 
+def cmd_experiment_inspect(args: argparse.Namespace) -> int:
+    from ltodo.experiments import inspection as I
+    from services.experiment import (
+        ExperimentError,
+        code_version,
+        run_inspect_experiment,
+        write_inspect_results,
+    )
+    from services.runtime.bus import BusError
+
+    if args.max_actions is None:
+        args.max_actions = 2
+    if args.tier not in I.TIERS:
+        print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(I.TIERS)}", file=sys.stderr)
+        return 2
+    if args.trials < 1 or args.max_actions < 1:
+        print("ltodo experiment: --trials and --max-actions must be >= 1", file=sys.stderr)
+        return 2
+    code = code_version()
+
+    def body(bus) -> int:
+        try:
+            summary, results = run_inspect_experiment(
+                bus, args.tier, args.trials, args.seed, args.tracer, args.max_actions,
+                jsonl=Path(args.jsonl) if args.jsonl else None,
+            )  # fmt: skip
+        except (BusError, ExperimentError) as exc:
+            print(f"ltodo experiment: {exc}", file=sys.stderr)
+            return 1
+        print(I.table([summary]))
+        if not args.no_write:
+            argv = (
+                f"ltodo experiment inspect --tier {args.tier} --trials {args.trials} --seed {args.seed} "
+                f"--tracer {args.tracer}"
+            )
+            write_inspect_results(summary, results, argv, code=code)
+            print("written to EXPERIMENTS.md")
+        return 0
+
+    return _with_stack(args, "experiment", body)
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from ltodo.experiments import untangling as U
+
+    if args.kind == "inspect":
+        return cmd_experiment_inspect(args)
+    if args.max_actions is None:
+        args.max_actions = 12
     from services.experiment import ExperimentError, run_experiment, write_results
     from services.runtime.bus import BusError
 
@@ -376,15 +424,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-timeout", type=float, default=1200.0, help="seconds to wait for the policy")
     p.set_defaults(func=cmd_episode)
 
-    p = sub.add_parser("experiment", help="seeded untangling episodes over a tier, scored -> EXPERIMENTS.md")
-    p.add_argument("kind", choices=["untangle"])
+    p = sub.add_parser("experiment", help="seeded episodes over a tier, scored -> EXPERIMENTS.md")
+    p.add_argument("kind", choices=["untangle", "inspect"])
     stack_args(p)
     p.add_argument(
-        "--tier", required=True, help="D1 (overhand, figure8), D2 (knot_distractors), D3 (two_knots)"
+        "--tier",
+        required=True,
+        help="untangle: D1 (overhand, figure8), D2 (knot_distractors), D3 (two_knots); "
+        "inspect: A1 (multi2), A2 (multi3), A3 (multi4)",
     )
     p.add_argument("--trials", type=int, default=30)
-    p.add_argument("--seed", type=int, default=2000, help="first scenario seed (held out: 2000 and up)")
-    p.add_argument("--max-actions", type=int, default=12)
+    p.add_argument(
+        "--seed", type=int, default=2000, help="first scenario seed (held out: untangle 2000+, inspect 3000+)"
+    )
+    p.add_argument("--max-actions", type=int, default=None, help="untangle: 12; inspect: 2 perturbations")
+    p.add_argument("--tracer", choices=["learned", "analytic"], default="learned", help="inspect: the tracer")
     p.add_argument("--jsonl", default="", help="also append every episode's result to this file")
     p.add_argument("--no-write", action="store_true", help="print only; leave EXPERIMENTS.md alone")
     p.set_defaults(func=cmd_experiment)

@@ -18,13 +18,16 @@ from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
+from ltodo.experiments import inspection as I
 from ltodo.experiments import untangling as U
-from ltodo_msgs import policy_pb2, sim_pb2
+from ltodo_msgs import common_pb2, policy_pb2, sim_pb2, trace_pb2
 from services.runtime.bus import Bus, BusError
 
 RESULTS = Path(__file__).resolve().parents[1] / "EXPERIMENTS.md"
 HEADER = (
-    "# Experiments\n\nWritten by `ltodo experiment untangle` (one section per tier, the latest run); "
+    "# Experiments\n\nWritten by `ltodo experiment untangle|inspect` (one section per tier, the latest run); "
     "do not edit by hand.\nScored by the simulator's ground truth, which the policy never reads.\n"
 )
 
@@ -132,6 +135,108 @@ class EpisodeRunner:
             return result, status, list(self._decisions)
 
 
+def true_cables(truth: sim_pb2.GroundTruth) -> list[I.TrueCable]:
+    """The scorer's view of each cable: centreline pixels and adapter pixel (None: none)."""
+    return [
+        I.TrueCable(
+            np.array([(p.x, p.y) for p in c.pixels]).reshape(-1, 2),
+            np.array([c.adapter_pixel.x, c.adapter_pixel.y]) if c.HasField("adapter_pixel") else None,
+        )
+        for c in truth.cables
+    ]
+
+
+def _pixel(text: str) -> np.ndarray | None:
+    return np.array([float(v) for v in text.split(",")]) if text else None
+
+
+def _path(text: str) -> np.ndarray:
+    return np.array([[float(v) for v in q.split(",")] for q in text.split(";") if q]).reshape(-1, 2)
+
+
+class InspectRunner(EpisodeRunner):
+    """Runs scored inspection episodes (task ``inspect``)."""
+
+    def inspect(
+        self,
+        tier: str,
+        seed: int,
+        tracer: str = "learned",
+        max_actions: int = 2,
+        timeout: float = 1200.0,
+    ) -> tuple[I.InspectResult, policy_pb2.EpisodeStatus, list[policy_pb2.PolicyDecision]]:
+        """Load the tier's scene for ``seed``, ask the policy which adapter the cable of interest
+        (see :mod:`ltodo.experiments.inspection`) reaches, from its free end's pixel, and score it."""
+        if max_actions < 1:
+            raise ExperimentError(f"an episode needs at least one action, got max_actions={max_actions}")
+        if tracer not in I.TRACERS:
+            raise ExperimentError(f"tracer must be one of {', '.join(I.TRACERS)}, got {tracer!r}")
+        scenario = I.scenario_for(tier)
+        bus = self.bus
+        load_scenario(bus, scenario, seed)
+        start = _truth(bus)
+        cable = I.cable_for(seed, len(start.cables))
+        if not start.cables[cable].HasField("adapter_pixel"):
+            raise ExperimentError(f"{scenario} seed {seed}: cable {cable} has no adapter to find")
+        plug = start.cables[cable].endpoint_b
+        with self._lock:
+            self._decisions = []
+        kind = {"learned": trace_pb2.TRACER_KIND_LEARNED, "analytic": trace_pb2.TRACER_KIND_ANALYTIC}[tracer]
+        request = policy_pb2.EpisodeRequest(
+            task="inspect",
+            scenario=scenario,
+            seed=seed,
+            max_actions=max_actions,
+            plug_pixel=common_pb2.Vector2(x=plug.x, y=plug.y),
+            tracer=kind,
+        )
+        t0 = time.monotonic()
+        error = ""
+        try:
+            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
+        except BusError as exc:
+            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
+            error = str(exc)
+        wall = time.monotonic() - t0
+        if status.error.code:
+            error = status.error.message
+        end = _truth(bus)
+        with self._lock:
+            decisions = list(self._decisions)
+        details = {kv.key: kv.value for kv in status.details}
+        final = first = None
+        if "path" in details:
+            final = I.score_answer(
+                _pixel(details.get("adapter_pixel", "")), _path(details["path"]), true_cables(end), cable
+            )
+        looks = [d for d in decisions if d.branch == "look" and d.traces]
+        if looks:
+            d0 = looks[0]
+            path0 = np.array([(p.pixel.x, p.pixel.y) for p in d0.traces[0].points]).reshape(-1, 2)
+            kv = {k.key: k.value for k in d0.details}
+            first = I.score_answer(_pixel(kv.get("adapter_pixel", "")), path0, true_cables(start), cable)
+        result = I.InspectResult(
+            tier=tier,
+            scenario=scenario,
+            seed=seed,
+            cable=cable,
+            tracer=tracer,
+            answer=details.get("answer", ""),
+            stop_reason=details.get("reason", "error"),
+            final=final,
+            first=first,
+            first_sure=details.get("first_sure") == "true",
+            looks=int(details.get("looks", len(looks)) or 0),
+            perturbations=int(details.get("perturbations", status.actions) or 0),
+            confidence=float(details.get("confidence", 0) or 0),
+            doubts=details.get("doubts", ""),
+            wall_seconds=wall,
+            sim_seconds=(end.header.stamp_ns - start.header.stamp_ns) / 1e9,
+            error=error,
+        )
+        return result, status, decisions
+
+
 def describe(d: policy_pb2.PolicyDecision) -> str:
     """One line for a decision, as ``ltodo episode`` prints them."""
     prim = d.command.WhichOneof("primitive") if d.HasField("command") else None
@@ -236,3 +341,92 @@ def run_experiment(
                     json.dumps({**asdict(result), "score": asdict(s), "decisions": len(decisions)}) + "\n"
                 )
     return U.summarise(tier, results), results
+
+
+def inspect_rows(results: list[I.InspectResult]) -> str:
+    lines = [
+        "| scenario | seed | cable | first look | final | answer | looks | perturbations | doubts per look "
+        "| confidence | off path / skipped | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        f = r.final
+        lines.append(
+            f"| {r.scenario} | {r.seed} | {r.cable} | {r.first_outcome()} | {r.outcome()} "
+            f"| {r.answer or r.stop_reason} | {r.looks} | {r.perturbations} | {r.doubts or '-'} "
+            f"| {r.confidence:.2f} | "
+            + (f"{f.off_fraction:.2f} / {f.skipped_fraction:.2f}" if f else "-")
+            + f" | {r.wall_seconds:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def write_inspect_results(
+    summary: I.TierSummary,
+    results: list[I.InspectResult],
+    argv: str,
+    path: Path = RESULTS,
+    code: str = "",
+) -> None:
+    """The tier's section of EXPERIMENTS.md (one per tier and tracer, the latest run)."""
+    from benchmarks.results import write_section
+
+    t = summary.tier
+    body = (
+        f"### Inspection, tier {t} ({I.TIERS[t]}), {summary.tracer} tracer\n\n"
+        f"`{argv}` (code: commit {code or code_version()} when the run started)\n\n"
+        f"{I.table([summary])}\n\n{I.paper_note()}\n\n"
+        f"Wrong path: more than {I.WRONG_FRACTION:.0%} of the path farther than {I.PATH_TOL:.0f} px from the "
+        f"true centreline, or more than {I.WRONG_FRACTION:.0%} of the centreline farther than "
+        f"{I.COVER_TOL:.0f} px from the path.\n\n"
+        f"<details><summary>episodes</summary>\n\n{inspect_rows(results)}\n\n</details>\n"
+    )
+    if not path.exists():
+        path.write_text(HEADER)
+    write_section(f"inspect-{t}-{summary.tracer}", body, path=path, mirror=None)
+
+
+def run_inspect_experiment(
+    bus: Bus,
+    tier: str,
+    trials: int,
+    seed: int,
+    tracer: str = "learned",
+    max_actions: int = 2,
+    progress: bool = True,
+    jsonl: Path | None = None,
+) -> tuple[I.TierSummary, list[I.InspectResult]]:
+    """``trials`` seeded inspections of ``tier`` (seeds ``seed .. seed + trials - 1``), one at a time."""
+    if tier not in I.TIERS:
+        raise ExperimentError(f"unknown tier {tier!r}; tiers: {', '.join(I.TIERS)}")
+    if trials < 1:
+        raise ExperimentError(f"trials must be >= 1, got {trials}")
+    from tqdm import tqdm
+
+    runner = InspectRunner(bus)
+    results: list[I.InspectResult] = []
+    bar = tqdm(
+        range(trials),
+        desc=f"inspect {tier} {tracer}",
+        unit="episode",
+        disable=not (progress and sys.stderr.isatty()),
+    )
+    for k in bar:
+        result, _status, decisions = runner.inspect(tier, seed + k, tracer, max_actions)
+        results.append(result)
+        done = sum(r.outcome() == "success" for r in results)
+        bar.set_postfix_str(f"success {done}/{len(results)}")
+        line = (
+            f"{tier} {result.scenario} seed {result.seed} cable {result.cable} ({tracer}): first look "
+            f"{result.first_outcome()}, final {result.outcome()} ({result.answer or result.stop_reason}), "
+            f"{result.looks} look(s), {result.perturbations} perturbation(s), doubts {result.doubts or '-'}, "
+            f"{result.wall_seconds:.0f} s" + (f", error: {result.error}" if result.error else "")
+        )
+        if bar.disable:
+            print(line, flush=True)
+        else:
+            tqdm.write(line)
+        if jsonl is not None:
+            with jsonl.open("a") as f:
+                f.write(json.dumps({**asdict(result), "decisions": len(decisions)}, default=float) + "\n")
+    return I.summarise(tier, tracer, results), results

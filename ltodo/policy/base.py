@@ -8,6 +8,7 @@ up here, builds the ports over the bus and calls :meth:`Policy.run`. A new task 
 from __future__ import annotations
 
 import abc
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,13 +36,20 @@ class Ports:
 @dataclass(frozen=True)
 class EpisodeSpec:
     """What the caller asks of one episode: a seed for the policy's own random draws, an action
-    budget (0: the policy's default) and a wall-clock limit in seconds (0: the policy's default)."""
+    budget (0: the policy's default), a wall-clock limit in seconds (0: the policy's default) and,
+    for tasks about one cable (``inspect``), the pixel of its free end ("plug") in the camera's
+    image (None: not given)."""
 
     seed: int = 0
     max_actions: int = 0
     time_limit: float = 0.0
+    plug: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.plug is not None and not (
+            len(self.plug) == 2 and all(math.isfinite(float(v)) for v in self.plug)
+        ):
+            raise ValueError(f"plug must be a finite pixel (x, y), got {self.plug!r}")
         if self.max_actions < 0:
             raise ValueError(f"max_actions must be >= 0, got {self.max_actions}")
         if not (self.time_limit >= 0.0):  # also refuses NaN
@@ -87,6 +95,7 @@ def register(cls: type[Policy]) -> type[Policy]:
 
 def make(task: str) -> Policy:
     """The policy for ``task``; :class:`UnknownTask` names the ones there are."""
+    import ltodo.policy.inspect  # noqa: F401  (registers)
     import ltodo.policy.motion_check  # noqa: F401  (registers)
     import ltodo.policy.untangle  # noqa: F401  (registers)
 

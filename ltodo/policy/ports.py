@@ -47,16 +47,23 @@ class Frame:
 
 @dataclass
 class CableTrace:
-    """One traced cable: ordered pixels ``(N, 2)`` from its start, and why the trace stopped
-    (one of :data:`TERMINATIONS`)."""
+    """One traced cable: ordered pixels ``(N, 2)`` from its start, why the trace stopped (one of
+    :data:`TERMINATIONS`) and the tracer's confidence in each point ``(N,)`` in [0, 1] (all 1 when
+    the tracer gave none)."""
 
     path: np.ndarray
     termination: str
+    confidence: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.path = np.asarray(self.path, dtype=np.float64).reshape(-1, 2)
         if self.termination not in TERMINATIONS:
             raise ValueError(f"termination must be one of {TERMINATIONS}, got {self.termination!r}")
+        if self.confidence is None:
+            self.confidence = np.ones(len(self.path))
+        self.confidence = np.asarray(self.confidence, dtype=np.float64).reshape(-1)
+        if len(self.confidence) != len(self.path):
+            raise ValueError(f"{len(self.path)} trace points but {len(self.confidence)} confidences")
 
     @property
     def start(self) -> np.ndarray:

@@ -102,7 +102,10 @@ def image_to_proto(rgb: np.ndarray) -> camera_pb2.Image:
 def trace_to_proto(t: CableTrace, index: int = 0) -> trace_pb2.Trace:
     return trace_pb2.Trace(
         cable_index=index,
-        points=[trace_pb2.TracePoint(pixel=_v2(p), confidence=1.0) for p in t.path],
+        points=[
+            trace_pb2.TracePoint(pixel=_v2(p), confidence=float(c))
+            for p, c in zip(t.path, t.confidence, strict=True)
+        ],
         termination=TERMINATION_CODES[t.termination],
     )
 
@@ -131,6 +134,7 @@ class BusPerception:
             CableTrace(
                 np.array([(p.pixel.x, p.pixel.y) for p in t.points]).reshape(-1, 2),
                 TERMINATIONS[t.termination],
+                np.array([p.confidence for p in t.points]),
             )
             for t in reply.traces
             if t.termination in TERMINATIONS and len(t.points) >= 2

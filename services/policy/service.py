@@ -1,9 +1,10 @@
 """Zenoh adapter of the policy: runs episodes on request (``ltodo/policy/episode``).
 
-The task names a policy of :mod:`ltodo.policy` (``untangle``, the default, or ``motion-check``, a
-smoke test of the arms); the service builds its ports over the bus (:mod:`services.policy.ports`),
-runs it, publishes every decision on ``ltodo/policy/decision`` and the episode's progress on
-``ltodo/policy/status``, and answers with the final :class:`EpisodeStatus`. It never reads
+The task names a policy of :mod:`ltodo.policy` (``untangle``, the default, ``inspect``, which
+needs the request's ``plug_pixel``, or ``motion-check``, a smoke test of the arms); the request's
+``tracer`` overrides the configured one; the service builds its ports over the bus
+(:mod:`services.policy.ports`), runs it, publishes every decision on ``ltodo/policy/decision``
+and the episode's progress on ``ltodo/policy/status``, and answers with the final :class:`EpisodeStatus`. It never reads
 ground truth and never loads scenarios: whoever runs the episode (``ltodo episode``,
 ``ltodo experiment``) sets the scene up and scores it.
 
@@ -18,7 +19,7 @@ import threading
 import time
 
 from ltodo.policy.base import EpisodeSpec, Ports, UnknownTask, make
-from ltodo_msgs import common_pb2, policy_pb2
+from ltodo_msgs import common_pb2, policy_pb2, trace_pb2
 from services.executor_client import DECLARATIONS as EXECUTOR_DECLARATIONS
 from services.policy.ports import (
     BusDecisionLog,
@@ -40,6 +41,7 @@ EPISODE_KEY = "ltodo/policy/episode"
 STATUS_KEY = "ltodo/policy/status"
 DECISION_KEY = "ltodo/policy/decision"
 DEFAULT_TASK = "untangle"
+TRACERS = {trace_pb2.TRACER_KIND_LEARNED: "learned", trace_pb2.TRACER_KIND_ANALYTIC: "analytic"}
 
 
 @dataclasses.dataclass
@@ -86,7 +88,7 @@ class PolicyService(Service):
         *EXECUTOR_DECLARATIONS,
         *STEP_DECLARATIONS,
     ]
-    capabilities = ["untangle", "motion-check"]
+    capabilities = ["untangle", "inspect", "motion-check"]
 
     def run(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
@@ -119,13 +121,25 @@ class PolicyService(Service):
             self.episodes += 1
             status.episode_id = self.episodes
             status.outcome = policy_pb2.EPISODE_OUTCOME_RUNNING
-            spec = EpisodeSpec(
-                seed=request.seed, max_actions=request.max_actions, time_limit=self.cfg.time_limit
-            )
+            plug = (request.plug_pixel.x, request.plug_pixel.y) if request.HasField("plug_pixel") else None
+            tracer = TRACERS.get(request.tracer, self.cfg.tracer)
+            try:
+                spec = EpisodeSpec(
+                    seed=request.seed,
+                    max_actions=request.max_actions,
+                    time_limit=self.cfg.time_limit,
+                    plug=plug,
+                )
+            except ValueError as exc:
+                status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED
+                status.error.CopyFrom(
+                    common_pb2.Error(code=common_pb2.ERROR_CODE_MALFORMED, message=str(exc))
+                )
+                return status
             bus = self.ctx.bus
             ports = Ports(
                 camera=SimCamera(bus),
-                perception=BusPerception(bus, self.cfg.tracer),
+                perception=BusPerception(bus, tracer),
                 topology=BusTopology(bus),
                 robot=self.robot,
                 log=BusDecisionLog(self.decision_pub, self.status_pub, status, clock=time.time_ns),

@@ -129,6 +129,7 @@ def truth_to_proto(truth: GroundTruth, header: common_pb2.Header) -> sim_pb2.Gro
                 endpoint_b=_vec2(c.endpoint_b),
                 knot_type=c.knot_type,
                 segment_id_base=c.segment_id_base,
+                adapter_pixel=None if c.adapter_pixel is None else _vec2(c.adapter_pixel),
             )
         )
     for x in truth.crossings:
