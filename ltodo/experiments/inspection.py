@@ -34,7 +34,7 @@ import numpy as np
 TIERS: dict[str, str] = {"A1": "multi2", "A2": "multi3", "A3": "multi4"}
 TRACERS = ("learned", "analytic")
 
-ADAPTER_TOL = 45.0  # px: an answer this close to a true adapter's centre names it
+ADAPTER_TOL = 60.0  # px: an answer this close to a true adapter's centre names it
 PATH_TOL = 12.0  # px: about one cable width, as the tracing benchmark
 COVER_TOL = 20.0  # px
 WRONG_FRACTION = 0.05

@@ -9,8 +9,9 @@ adapter at the end of that trace, with the path and a confidence.
 Beyond the paper, the policy does not answer from a trace it has measurable reasons to doubt. A
 look is *unsure* when any of these holds (each names the trace index where it happened):
 
-- **stopped**: the trace did not end at an endpoint (it retraced, ran out of steps, left the image);
-- **no adapter**: it ended away from every adapter (every cable here ends in one, so it went astray);
+- **stopped**: the trace stopped short of any adapter (it retraced, ran out of steps, left the image);
+- **no adapter**: it ended at an endpoint away from every adapter (every cable here ends in one, so
+  it went astray);
 - **low confidence**: a step's confidence is below ``min_confidence``;
 - **jump**: a step is much longer than the trace's median step (it leapt across to another strand);
 - **shared adapter**: another cable's trace ends at the same adapter (one of the two is wrong);
@@ -54,9 +55,12 @@ class InspectParameters:
         follow_radius: after a perturbation the plug is the detected free end nearest where it was,
             within this (the move may drag it a little).
         adapter_radius: a trace ending this close to an adapter's centre reaches it (the plugged
-            end is about half a box length, 18 mm, from the centre).
+            end is about half a box length, 18 mm, from the centre, and a trace may stop a little
+            short of it).
         min_confidence: a step below this confidence is a doubt.
         skip_points: first trace points whose confidence is not judged (the start, its snap).
+        box_margin: trace points this close to the answered adapter's centre are not judged either
+            (the cable enters the box there; a trace that reached it may even retrace into it).
         jump_factor: a step longer than this times the median step is a jump.
         check_back: trace back from the end to the plug (one more trace per look).
         back_offset: arc length (px) before the trace's end where the back trace starts.
@@ -71,9 +75,10 @@ class InspectParameters:
     time_limit: float = 600.0
     plug_radius: float = 40.0
     follow_radius: float = 90.0
-    adapter_radius: float = 45.0
-    min_confidence: float = 0.3
+    adapter_radius: float = 60.0
+    min_confidence: float = 0.2
     skip_points: int = 2
+    box_margin: float = 70.0
     jump_factor: float = 2.5
     check_back: bool = True
     back_offset: float = 40.0
@@ -282,6 +287,10 @@ class Inspect(Policy):
         n = len(path)
         out: list[Doubt] = []
         judged = np.arange(min(p.skip_points, n), n)
+        if look.adapter is not None:
+            # where the cable runs into the box the tracer is rightly unsure where it goes next
+            near_box = np.linalg.norm(path - np.asarray(look.adapter.pixel), axis=1) <= p.box_margin
+            judged = judged[~near_box[judged]]
         weakest = int(judged[np.argmin(conf[judged])]) if len(judged) else n - 1
         steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
         if len(steps) >= 3:
@@ -305,10 +314,11 @@ class Inspect(Policy):
                     f"step confidence {conf[weakest]:.2f} < {p.min_confidence:.2f} at point {weakest}",
                 )
             )
-        if tr.termination != "endpoint":
-            out.append(Doubt("stopped", max(n - 1, 0), f"the trace stopped: {tr.termination}"))
-        elif look.adapter is None:
-            out.append(Doubt("no_adapter", weakest, "the trace ends away from every adapter"))
+        if look.adapter is None:
+            if tr.termination != "endpoint":
+                out.append(Doubt("stopped", max(n - 1, 0), f"the trace stopped short: {tr.termination}"))
+            else:
+                out.append(Doubt("no_adapter", weakest, "the trace ends away from every adapter"))
         if look.adapter is not None:
             for other in look.traced.traces:
                 if np.linalg.norm(other.start - tr.start) <= 1e-6 or other.termination != "endpoint":
@@ -323,7 +333,7 @@ class Inspect(Policy):
                         )
                     )
                     break
-        if p.check_back and look.adapter is not None and tr.termination == "endpoint" and not out:
+        if p.check_back and look.adapter is not None and not out:
             # From the plugged end itself a trace runs into the box; start a little before it. A
             # back trace that still heads into the adapter says nothing (the tracer chose the
             # direction); one that ends anywhere but the plug is a doubt.

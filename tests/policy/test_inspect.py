@@ -12,7 +12,7 @@ from ltodo.policy.actions import Perturbation
 from ltodo.policy.base import EpisodeSpec, Ports, make
 from ltodo.policy.inspect import Inspect, InspectParameters
 from ltodo.policy.ports import CableTrace, Frame, ListLog, MotionOutcome, Traced
-from tests.policy.fakes import CAMERA, H, W, FakeClock, line
+from tests.policy.fakes import CAMERA, FakeClock, H, W, line
 
 BACKGROUND = (87, 92, 97)  # the simulator's table
 ADAPTERS = [(140.0, 20.0), (140.0, 100.0)]  # box centres, pixels
@@ -145,7 +145,8 @@ def test_a_confident_trace_answers_at_once_and_nothing_moves():
 def test_an_unsure_trace_is_perturbed_there_and_looked_at_again():
     weak = 20
     scene = Scene([View(trace(cable_to(1), weak=weak)), View(trace(cable_to(0)))])
-    report, robot, log = run(scene, plug_keep=20.0)  # the fake image is small: keep 20 px off the plug
+    # the fake image is small: keep 20 px off the plug, judge points down to 20 px from the box
+    report, robot, log = run(scene, plug_keep=20.0, box_margin=20.0)
     assert report.outcome == "succeeded" and report.details["answer"] == "adapter"
     y = float(report.details["adapter_pixel"].split(",")[1])
     assert abs(y - ADAPTERS[0][1]) < 2, "the answer comes from the second look"
@@ -162,6 +163,13 @@ def test_an_unsure_trace_is_perturbed_there_and_looked_at_again():
     assert d.min() < 3.0 and int(np.argmin(d)) < weak
     b = branches(log)
     assert b[:4] == ["look", "unsure", "perturb", "outcome"] and b[-3:] == ["look", "answer", "done"]
+
+
+def test_a_trace_that_retraced_into_the_box_it_reached_is_believed():
+    c = np.full(30, 0.9)
+    c[-3:] = 0.05  # unsure where the cable goes inside the box
+    report, robot, _log = run(Scene([View(CableTrace(cable_to(1), "retrace", c))]))
+    assert report.reason == "answered" and robot.done == []
 
 
 def test_the_limit_stops_with_unsure_rather_than_a_wrong_answer():
@@ -198,7 +206,7 @@ def test_a_failed_perturbation_ends_the_episode():
 @pytest.mark.parametrize(
     ("view", "back_to", "kind"),
     [
-        (View(trace(cable_to(1), termination="retrace")), None, "stopped"),
+        (View(trace(line(PLUG, (90.0, 60.0), 30), termination="retrace")), None, "stopped"),
         (View(trace(line(PLUG, (90.0, 60.0), 30))), None, "no_adapter"),
         (View(trace(np.vstack([line(PLUG, (60, 60), 15), line((100, 60), (126, 100), 10)]))), None, "jump"),
         (View(trace(cable_to(1)), [trace(other_cable(1))]), None, "shared_adapter"),
