@@ -67,7 +67,9 @@ class InspectParameters:
         perturb_distance: how far the perturbation moves the grasped point across the cable.
         perturb_back: arc length (px) before the doubtful point where the cable is grasped.
         plug_keep: grasps are at least this arc length (px) from the plug, so the plug stays put.
+        merge_px: two traces this close run along the same cable (about a cable width and a half).
         max_refusals: grasp alternatives tried per perturbation.
+        grasp_points: trace points tried for the grasp, nearest the chosen one first.
     """
 
     max_actions: int = 2
@@ -85,7 +87,9 @@ class InspectParameters:
     perturb_distance: float = 0.04
     perturb_back: float = 30.0
     plug_keep: float = 80.0
-    max_refusals: int = 12
+    merge_px: float = 15.0
+    max_refusals: int = 24
+    grasp_points: int = 9
 
 
 @dataclass(frozen=True)
@@ -327,7 +331,7 @@ class Inspect(Policy):
                     out.append(
                         Doubt(
                             "shared_adapter",
-                            weakest,
+                            self._merge_point(path, other.path, weakest),
                             f"the cable from ({_fmt(other.start)}) also ends at the adapter at "
                             f"({_fmt(look.adapter.pixel)})",
                         )
@@ -357,6 +361,17 @@ class Inspect(Policy):
         # a perturbation addresses the first doubt; the earliest on the trace comes first
         return sorted(out, key=lambda d: d.index)
 
+    def _merge_point(self, path: np.ndarray, other: np.ndarray, default: int) -> int:
+        """Where ``path`` joins ``other`` for good (the first point from which every later point is
+        within ``merge_px`` of it): where one of two traces ending at one adapter left its cable.
+        ``default`` when they never merge before the box."""
+        from scipy.spatial import cKDTree
+
+        near = cKDTree(other).query(path)[0] <= self.params.merge_px
+        apart = np.nonzero(~near)[0]
+        i = int(apart[-1]) + 1 if len(apart) else 0
+        return i if i < len(path) - 1 else default
+
     # --- acting -------------------------------------------------------------------------------
     def _perturb(self, look: Look) -> bool:
         """Move the cable at the first doubt; False when no grasp near it was accepted."""
@@ -377,11 +392,14 @@ class Inspect(Policy):
         offset = (float(off[0]), float(off[1]), 0.0)
 
         def candidates() -> Iterator[Perturbation]:
-            for j in planner.indices_near(path, gi):
-                if s[j] < min(p.plug_keep, s[-1]) * 0.5:
-                    continue
-                for g in alternatives(planner.pose(path, j)):
-                    yield Perturbation(g, offset)
+            # points on either side of the chosen one, nearest first; each by the arm on its side
+            # (as planned and hand turned) before the other arm
+            order = sorted(range(len(path)), key=lambda j: abs(j - gi))
+            points = [j for j in order if s[j] >= min(p.plug_keep, s[-1]) * 0.5][: p.grasp_points]
+            for first_arm in (True, False):
+                for j in points:
+                    for g in list(alternatives(planner.pose(path, j)))[(0 if first_arm else 2) :][:2]:
+                        yield Perturbation(g, offset)
 
         reason = (
             f"unsure ({doubt.kind} at point {doubt.index}): "
