@@ -4,9 +4,9 @@ The task names a policy of :mod:`ltodo.policy` (``untangle``, the default, ``ins
 needs the request's ``plug_pixel``, or ``motion-check``, a smoke test of the arms); the request's
 ``tracer`` overrides the configured one; the service builds its ports over the bus
 (:mod:`services.policy.ports`), runs it, publishes every decision on ``ltodo/policy/decision``
-and the episode's progress on ``ltodo/policy/status``, and answers with the final :class:`EpisodeStatus`. It never reads
-ground truth and never loads scenarios: whoever runs the episode (``ltodo episode``,
-``ltodo experiment``) sets the scene up and scores it.
+and the episode's progress on ``ltodo/policy/status``, and answers with the final
+:class:`EpisodeStatus`. It never reads ground truth and never loads scenarios: whoever runs the
+episode (``ltodo episode``, ``ltodo experiment``) sets the scene up and scores it.
 
 One episode at a time: a request while one runs is answered ``ERROR_CODE_BUSY``.
 """
