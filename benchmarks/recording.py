@@ -30,6 +30,23 @@ from services import launcher
 SCENE = ("overhand", 1)
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux ``/proc``); 0 when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def stack_cpu(stack: launcher.Stack) -> dict[str, float]:
+    """CPU seconds of every process of the stack, by name (replicas summed)."""
+    out: dict[str, float] = {}
+    for c in stack.children:
+        out[c.name] = out.get(c.name, 0.0) + cpu_seconds(c.pid)
+    return out
+
+
 def run_episode(recording: bool, scenario: str, seed: int, max_actions: int, port: int) -> dict:
     """One episode in a fresh stack, with or without recorder and taps; what it took."""
     from services.experiment import EpisodeRunner
@@ -52,10 +69,13 @@ def run_episode(recording: bool, scenario: str, seed: int, max_actions: int, por
                     os.environ[k] = v
         bus = ZenohBus.open("client", [stack.endpoint], [])
         try:
+            before = stack_cpu(stack)
             result, status, decisions = EpisodeRunner(bus).run("-", scenario, seed, max_actions, timeout=7200)
+            after = stack_cpu(stack)
         finally:
             bus.close()
             stack.stop()
+        cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
         row = {
             "recording": recording,
             "wall_s": result.wall_seconds,
@@ -64,6 +84,9 @@ def run_episode(recording: bool, scenario: str, seed: int, max_actions: int, por
             "stop_reason": result.stop_reason,
             "decisions": len(decisions),
             "error": result.error,
+            # CPU seconds each process spent during the episode (scene loading excluded)
+            "cpu_s": cpu,
+            "stack_cpu_s": sum(cpu.values()),
         }
         if recording:
             files = sorted((Path(run_dir) / "recordings").glob("*.mcap"))
@@ -88,25 +111,36 @@ def pairs_of(rows: list[dict]) -> list[tuple[dict, dict]]:
 def table(rows: list[dict]) -> str:
     """Markdown: one row per pair, then the median cost and its spread."""
     lines = [
-        "| pair | with recorder (s) | without (s) | cost | actions | recorded messages | frames | MB "
-        "| dropped |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| pair | with recorder (s) | without (s) | wall cost | recorder CPU (s) | stack CPU with / "
+        "without (s) | CPU cost | actions | recorded messages | frames | MB | dropped |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    costs = []
+    costs, cpu_costs = [], []
     for i, (a, b) in enumerate(pairs_of(rows), 1):
         cost = a["wall_s"] / b["wall_s"] - 1.0
         costs.append(cost)
+        # what recording took of the machine: the stack's extra CPU seconds (the recorder and
+        # every tap) over the episode's wall time; an upper bound of the wall time it can cost
+        extra = a["stack_cpu_s"] - b["stack_cpu_s"]
+        cpu_cost = max(extra, a["cpu_s"].get("recorder", 0.0)) / b["wall_s"]
+        cpu_costs.append(cpu_cost)
         actions = str(a["actions"]) if a["actions"] == b["actions"] else f"{a['actions']} vs {b['actions']}"
         lines.append(
-            f"| {i} | {a['wall_s']:.1f} | {b['wall_s']:.1f} | {100 * cost:+.1f} % | {actions} | "
+            f"| {i} | {a['wall_s']:.1f} | {b['wall_s']:.1f} | {100 * cost:+.1f} % | "
+            f"{a['cpu_s'].get('recorder', 0.0):.1f} | {a['stack_cpu_s']:.1f} / {b['stack_cpu_s']:.1f} | "
+            f"{100 * cpu_cost:.1f} % | {actions} | "
             f"{a['messages']} | {a['frames']} | {a['mb']:.1f} | {a['dropped']} |"
         )
     if costs:
         lines.append("")
         lines.append(
             f"Median cost {100 * statistics.median(costs):+.1f} % of the episode's wall time "
-            f"(min {100 * min(costs):+.1f} %, max {100 * max(costs):+.1f} %, {len(costs)} pairs); "
-            "target: under 5 %."
+            f"(min {100 * min(costs):+.1f} %, max {100 * max(costs):+.1f} %, {len(costs)} pairs): on a "
+            "shared machine the wall times of two runs differ by more than recording costs. Median CPU "
+            f"cost {100 * statistics.median(cpu_costs):.1f} % (max {100 * max(cpu_costs):.1f} %): the "
+            "CPU seconds recording added to the stack (the larger of the recorder's own and the "
+            "difference in the whole stack's), over the episode's wall time without it, an upper "
+            "bound of the wall time recording can cost. Target: under 5 %."
         )
     return "\n".join(lines)
 
