@@ -66,6 +66,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ltodo.image_ops import bilinear, rotated_grid
 from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.perception.analytic import AnalyticParams, AnalyticTracer, cable_width, snap
 from ltodo.perception.mask import ColourMatch, cable_mask, check_rgb, colour_distance, colour_match_at
@@ -236,25 +237,6 @@ def make_input(
     return torch.cat([img, trace[:, None]], 1)
 
 
-def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(C, *x.shape) bilinear samples of ``img`` (C, H, W) at pixel centres ``x``, ``y``; zero
-    outside the image (``grid_sample(..., padding_mode="zeros", align_corners=False)``)."""
-    c, h, w = img.shape
-    x0f, y0f = np.floor(x), np.floor(y)
-    fx, fy = x - x0f, y - y0f
-    x0, y0 = x0f.astype(np.intp), y0f.astype(np.intp)
-    flat = img.reshape(c, -1)
-    out = np.zeros((c, *x.shape), dtype=np.float64)
-    for dy, wy in ((0, 1.0 - fy), (1, fy)):
-        yi = y0 + dy
-        oky = (yi >= 0) & (yi < h)
-        for dx, wx in ((0, 1.0 - fx), (1, fx)):
-            xi = x0 + dx
-            ok = oky & (xi >= 0) & (xi < w)
-            out += flat[:, np.where(ok, yi * w + xi, 0)] * (wx * wy * ok)
-    return out
-
-
 class LearnedTracer:
     """Autoregressive tracing with :class:`TinyUNet`; initialised by the analytic tracer."""
 
@@ -339,10 +321,9 @@ class LearnedTracer:
             v, u = np.meshgrid(j, j, indexing="ij")
             self._uv = (u, v)
         u, v = self._uv
+        x, y = rotated_grid(at, ang, u, v)
+        img = bilinear(feats, x, y)
         ca, sa = math.cos(ang), math.sin(ang)
-        x = at[0] + ca * u - sa * v
-        y = at[1] + sa * u + ca * v
-        img = _bilinear(feats, x, y)
         c = (s - 1) / 2.0
         d = np.asarray(hist, dtype=np.float64) - at
         hc = np.stack(

@@ -7,7 +7,10 @@ lighting and a textured table are absorbed; a pixel is cable when its colour is 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+
+_FOUR_NEIGHBOURS = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.uint8)
 
 
 def check_rgb(rgb: np.ndarray) -> np.ndarray:
@@ -87,9 +90,9 @@ def cable_mask(rgb: np.ndarray, threshold: float = 45.0, dist: np.ndarray | None
     ``dist``: a precomputed :func:`colour_distance` of ``rgb`` (the learned tracer shares it)."""
     dist = colour_distance(rgb) if dist is None else dist
     m = dist > threshold
-    # Close pin-holes (shading, bands): a pixel with 3+ of its 4 neighbours on is on.
-    p = np.pad(m, 1)
-    n = p[:-2, 1:-1].astype(np.uint8) + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:]
+    # Close pin-holes (shading, bands): a pixel with 3+ of its 4 neighbours on is on (the count
+    # is exact in uint8; beyond the border counts as off).
+    n = cv2.filter2D(m.view(np.uint8), -1, _FOUR_NEIGHBOURS, borderType=cv2.BORDER_CONSTANT)
     return m | (n >= 3)
 
 

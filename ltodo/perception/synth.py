@@ -22,7 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+
+from ltodo.image_ops import bilinear
 
 STEP = 2.0  # px between centreline points
 
@@ -180,36 +183,17 @@ def _tube(canvas: np.ndarray, zbuf: np.ndarray, cable: SynthCable, rng: np.rando
 def _background(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     base = rng.uniform(0.2, 0.6) * np.ones(3) + rng.normal(0.0, 0.05, 3)
     coarse = rng.normal(0.0, 1.0, (h // 64 + 2, w // 64 + 2))
+    # the coarse noise stretched over the image (its corners at the image's corners), bilinearly
     ys = np.linspace(0, coarse.shape[0] - 1.001, h)
     xs = np.linspace(0, coarse.shape[1] - 1.001, w)
-    iy, ix = ys.astype(int), xs.astype(int)
-    fy, fx = (ys - iy)[:, None], (xs - ix)[None, :]
-    c = coarse
-    low = (
-        c[iy][:, ix] * (1 - fy) * (1 - fx)
-        + c[iy + 1][:, ix] * fy * (1 - fx)
-        + c[iy][:, ix + 1] * (1 - fy) * fx
-        + c[iy + 1][:, ix + 1] * fy * fx
-    )
+    gx, gy = np.meshgrid(xs, ys)
+    low = bilinear(coarse[None], gx, gy)[0]
     grain = rng.normal(0.0, 1.0, (h, w)) * rng.uniform(0.0, 0.04)
     gy, gx = np.mgrid[0:h, 0:w]
     a = rng.uniform(0, 2 * np.pi)
     light = rng.uniform(0.0, 0.15) * ((gx / w - 0.5) * np.cos(a) + (gy / h - 0.5) * np.sin(a))
     img = base[None, None, :] + (rng.uniform(0.0, 0.06) * low + grain + light)[..., None]
     return np.clip(img, 0.0, 1.0)
-
-
-def _box_blur(img: np.ndarray, r: int) -> np.ndarray:
-    if r <= 0:
-        return img
-    k = 2 * r + 1
-    for axis in (0, 1):
-        pad = [(r + 1, r) if a == axis else (0, 0) for a in range(img.ndim)]
-        c = np.cumsum(np.pad(img, pad, mode="edge"), axis=axis)
-        hi = np.take(c, np.arange(k, c.shape[axis]), axis=axis)
-        lo = np.take(c, np.arange(0, c.shape[axis] - k), axis=axis)
-        img = (hi - lo) / k
-    return img
 
 
 def _colour(rng: np.random.Generator) -> tuple[float, float, float]:
@@ -328,7 +312,9 @@ def render(
                 tuple(rng.uniform(0.05, 0.3, 3)),
             )
             _tube(img, zbuf, plug, rng)
-    img = _box_blur(img, int(round(rng.uniform(*p.blur))))
+    r = int(round(rng.uniform(*p.blur)))
+    if r > 0:  # a (2r + 1)-px box blur, edges repeated
+        img = cv2.blur(img, (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REPLICATE)
     img = img * 255.0 + rng.normal(0.0, rng.uniform(*p.noise), img.shape)
     rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     return SynthSample(rgb, cables, crossings(cables) if with_crossings else [], seed_int)

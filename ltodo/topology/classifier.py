@@ -40,6 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ltodo.image_ops import bilinear, rotated_grid
 from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
 from ltodo.topology.trace_crossings import TraceVisit
 
@@ -87,27 +88,6 @@ def _channels(image: np.ndarray) -> tuple[np.ndarray, float]:
     return img, (1.0 / 255.0 if img.dtype == np.uint8 else 1.0)
 
 
-def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``img`` (H, W, C) sampled at ``(x, y)``: ``x.shape + (C,)`` float32, zero outside; the
-    value range of the four neighbours is never left (no round-off overshoot)."""
-    h, w = img.shape[:2]
-    x0 = np.floor(x).astype(int)
-    y0 = np.floor(y).astype(int)
-    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
-    out = np.zeros(x.shape + img.shape[2:], dtype=np.float64)
-    lo = np.full(out.shape, np.inf)
-    hi = np.full(out.shape, -np.inf)
-    for dy, wy in ((0, 1 - fy), (1, fy)):
-        for dx, wx in ((0, 1 - fx), (1, fx)):
-            xi, yi = x0 + dx, y0 + dy
-            ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-            vals = np.zeros(out.shape, dtype=np.float64)
-            vals[ok] = img[yi[ok], xi[ok]]
-            out += wx * wy * vals
-            lo, hi = np.minimum(lo, vals), np.maximum(hi, vals)
-    return np.clip(out, lo, hi).astype(np.float32)
-
-
 def folded_angle(heading: Sequence[float]) -> float:
     """The heading's angle folded into ``[-pi/2, pi/2)`` (travel direction does not matter)."""
     a = math.atan2(heading[1], heading[0])
@@ -137,6 +117,7 @@ def visit_crops(
     s = p.size
     half = (s - 1) / 2.0
     u, v = np.meshgrid(np.arange(s) - half, np.arange(s) - half)  # u along the strand, v across
+    su, sv = p.scale * u, p.scale * v
     marker = np.exp(-(u**2 + v**2) / (2 * p.sigma**2)).astype(np.float32)
     out = np.zeros((len(visits), p.channels, s, s), dtype=np.float32)
     for k, vis in enumerate(visits):
@@ -144,9 +125,10 @@ def visit_crops(
         c, sn = math.cos(a), math.sin(a)
         cx, cy = vis.xy
         if img is not None:
-            x = cx + p.scale * (c * u - sn * v)
-            y = cy + p.scale * (sn * u + c * v)
-            vals = _bilinear(img, x, y) * np.float32(to_unit)
+            x, y = rotated_grid((cx, cy), a, su, sv)
+            # (H, W, C) sampled as (C, H, W); float32 as the net was trained (see image_ops)
+            vals = np.moveaxis(bilinear(np.moveaxis(img, 2, 0), x, y), 0, -1).astype(np.float32)
+            vals *= np.float32(to_unit)
             out[k, 0] = vals.mean(axis=2)
             if p.colour and vals.shape[2] == 3:
                 out[k, 3:6] = np.moveaxis(vals, 2, 0) - out[k, 0]
