@@ -42,7 +42,13 @@ def _block_medians(rgb: np.ndarray, block: int) -> tuple[np.ndarray, int, int]:
 
 
 def _upsample(med: np.ndarray, bh: int, bw: int, h: int, w: int, q: int = 1) -> np.ndarray:
-    """Bilinear upsampling of block values to every ``q``-th pixel centre of an (h, w) image."""
+    """Bilinear upsampling of block values to every ``q``-th pixel centre of an (h, w) image.
+
+    Separable and in float32, edges repeated. Not :func:`ltodo.image_ops.bilinear` (float64, one
+    pass) nor ``cv2.resize(..., INTER_LINEAR)``: both give the same background to within one
+    float32 step (up to 1.5e-5, in 14 % of the values of a simulator frame), and this background
+    reaches the endpoint network unrounded (``endpoint_model.features_np``), whose detections
+    start the traces the benchmarks were measured with."""
     gh, gw = med.shape[:2]
     hq, wq = -(-h // q), -(-w // q)
     ys = np.clip((np.arange(hq) * q + (q - 1) / 2 + 0.5) / bh - 0.5, 0, gh - 1)
