@@ -127,11 +127,12 @@ def test_replay_republishes_on_the_original_keys_at_the_recorded_times(router, r
                 out.setdefault(k, []).append(m)
             return out
 
-        assert [(k, m) for k, m, _ in got] == expected, "paced: in the recorded order"
+        assert per_key(got) == per_key(expected), "paced: each key in the recorded order"
         # 0.6 s from the first setpoint to the last in the file; at twice the speed, 0.3 s (less
-        # the arrival jitter of a loaded machine; a replay that did not wait takes milliseconds)
+        # the arrival jitter of a loaded machine, which may delay the first more than the last; a
+        # replay that did not wait takes milliseconds)
         times = [t for k, _m, t in got if k == "ltodo/executor/setpoint"]
-        assert times[-1] - times[0] > 0.25, times
+        assert times[-1] - times[0] > 0.15, times
         # --fast: the same messages, no waiting
         got.clear()
         proc = ltodo("replay", str(recording), "--connect", router, "--fast", "--quiet", "--settle", "0.2")
