@@ -40,10 +40,12 @@ def cpu_seconds(pid: int) -> float:
 
 
 def stack_cpu(stack: launcher.Stack) -> dict[str, float]:
-    """CPU seconds of every process of the stack, by name (replicas summed)."""
+    """CPU seconds of every process of the stack, by service (``recorder-1`` -> ``recorder``;
+    replicas summed)."""
     out: dict[str, float] = {}
     for c in stack.children:
-        out[c.name] = out.get(c.name, 0.0) + cpu_seconds(c.pid)
+        name = c.name.rsplit("-", 1)[0] if c.name[-1:].isdigit() and "-" in c.name else c.name
+        out[name] = out.get(name, 0.0) + cpu_seconds(c.pid)
     return out
 
 
