@@ -134,6 +134,18 @@ def table(rows: list[dict]) -> str:
             f"{a['messages']} | {a['frames']} | {a['mb']:.1f} | {a['dropped']} |"
         )
     if costs:
+        pairs = pairs_of(rows)
+        names = sorted({k for a, b in pairs for k in (*a["cpu_s"], *b["cpu_s"])})
+        extra = {
+            n: statistics.median(a["cpu_s"].get(n, 0.0) - b["cpu_s"].get(n, 0.0) for a, b in pairs)
+            for n in names
+        }
+        lines.append("")
+        lines.append(
+            "Where the extra CPU goes (median seconds per episode, with minus without): "
+            + ", ".join(f"{n} {v:+.1f}" for n, v in sorted(extra.items(), key=lambda kv: -kv[1]))
+            + "."
+        )
         lines.append("")
         lines.append(
             f"Median cost {100 * statistics.median(costs):+.1f} % of the episode's wall time "
