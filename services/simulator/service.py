@@ -39,7 +39,6 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, sim_pb2
 from services.runtime.config import RuntimeConfig, setting
@@ -48,6 +47,7 @@ from services.runtime.node import main as run_main
 from services.runtime.registry import Declaration
 from services.runtime.replies import error_reply
 from services.simulator.world import CameraModel, GraspError, PhysicsParams, ScenarioError, World
+from services.simulator.world.grasp import quat_from_matrix
 from services.simulator.world.health import Health, HealthMonitor, placement
 from services.simulator.world.scenarios import SCENARIOS
 from services.simulator.world.truth import GroundTruth
@@ -83,7 +83,7 @@ def _vec2(v) -> common_pb2.Vector2:
 
 
 def camera_to_proto(cam: CameraModel) -> camera_pb2.CameraModel:
-    q = Rotation.from_matrix(cam.world_from_camera[:3, :3]).as_quat()  # (x, y, z, w)
+    q = quat_from_matrix(cam.world_from_camera[:3, :3])  # the simulator's own arithmetic: see grasp.py
     pose = common_pb2.Pose(
         position=_vec3(cam.world_from_camera[:3, 3]),
         orientation=common_pb2.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),

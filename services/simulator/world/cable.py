@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 RGBA = tuple[float, float, float, float]
 
@@ -104,15 +103,19 @@ def resample_chain(path: np.ndarray, step: float, count: int) -> np.ndarray:
 
 
 def _quat_z_to(axes: np.ndarray) -> np.ndarray:
-    """Quaternions (x, y, z, w) rotating +z onto each unit vector in ``axes`` (N, 3) by the shortest
-    arc (about ``z x a``); an axis pointing straight down gets the half turn about x."""
+    """Quaternions (x, y, z, w) rotating +z onto each unit vector in ``axes`` (N, 3)."""
     z = np.array([0.0, 0.0, 1.0])
-    axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
-    cross = np.cross(z, axes)
-    sin = np.linalg.norm(cross, axis=1)
-    angle = np.arctan2(sin, axes @ z)
-    unit = np.where(sin[:, None] > 1e-12, cross / np.maximum(sin, 1e-300)[:, None], [1.0, 0.0, 0.0])
-    return Rotation.from_rotvec(unit * angle[:, None]).as_quat()
+    out = np.zeros((len(axes), 4))
+    for i, a in enumerate(axes):
+        c = float(np.clip(a @ z, -1, 1))
+        if c < -0.999999:
+            out[i] = (1.0, 0.0, 0.0, 0.0)
+            continue
+        v = np.cross(z, a)
+        w = 1.0 + c
+        q = np.array([v[0], v[1], v[2], w])
+        out[i] = q / np.linalg.norm(q)
+    return out
 
 
 @dataclass
@@ -296,13 +299,20 @@ class Cable:
 
 
 def _rotation(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of one quaternion (x, y, z, w)."""
-    return Rotation.from_quat(q).as_matrix()
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _z_axes(q: np.ndarray) -> np.ndarray:
     """Third columns of the rotation matrices of quaternions (N, 4) (x, y, z, w)."""
-    return Rotation.from_quat(q).as_matrix()[:, :, 2]
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.column_stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])
 
 
 def _segment_colours(params: CableParams, n: int, rng: np.random.Generator) -> list[RGBA]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 PINCH, CAGE = "pinch", "cage"
 LEAD_STEPS = 4
@@ -30,6 +29,50 @@ CAGE_BAR_GAP = 0.006  # bar axes sit at cable radius + this from the cable axis 
 CAGE_FRICTION = 0.1
 
 
+# The simulator keeps its own quaternion arithmetic instead of SciPy's Rotation: the two agree to
+# about 1e-16 (tests/sim/test_rotations.py pins both), but physics amplifies the last bit. Measured:
+# with SciPy here the integration scene (overhand seed 1) saw a different knot verdict on its
+# second frame and was no longer untangled in 12 actions, and every simulator benchmark figure was
+# measured with this arithmetic. Everything outside the physics uses SciPy.
+def quat_mul(a, b) -> np.ndarray:
+    """Hamilton product of (x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def quat_inv(q) -> np.ndarray:
+    """Inverse of a unit (x, y, z, w) quaternion."""
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
+def quat_from_matrix(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix."""
+    m = r
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
 def grasp_orientation(cable_axis: np.ndarray) -> np.ndarray:
     """Top-down grasp frame for a cable running along ``cable_axis``: z down, y along the cable."""
     y = np.array([cable_axis[0], cable_axis[1], 0.0])
@@ -38,8 +81,7 @@ def grasp_orientation(cable_axis: np.ndarray) -> np.ndarray:
     y /= np.linalg.norm(y)
     z = np.array([0.0, 0.0, -1.0])
     x = np.cross(y, z)
-    # (x, y, z, w), pybullet's order and SciPy's; the sign is SciPy's (either names the same rotation).
-    return Rotation.from_matrix(np.column_stack([x, y, z])).as_quat()
+    return quat_from_matrix(np.column_stack([x, y, z]))
 
 
 @dataclass
@@ -93,7 +135,7 @@ def create_pinch(client: int, capsule_body: int, point: np.ndarray, orientation:
     pos, orn = p.getBasePositionAndOrientation(capsule_body, physicsClientId=client)
     inv_pos, inv_orn = p.invertTransform(pos, orn)
     pivot, _ = p.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])
-    parent_orn = (Rotation.from_quat(orn).inv() * Rotation.from_quat(orientation)).as_quat()
+    parent_orn = quat_mul(quat_inv(orn), orientation)
     cid = p.createConstraint(
         capsule_body,
         -1,
