@@ -18,6 +18,7 @@ import queue
 import threading
 from pathlib import Path
 
+from ltodo_msgs import message_class
 from services.recorder.writer import RecordingWriter
 from services.runtime.bus import TAP_KEY
 from services.runtime.config import RuntimeConfig, setting
@@ -114,6 +115,7 @@ class Recorder(Service):
             foxglove=cfg.foxglove,
             max_items=cfg.queue_items,
             max_bytes=int(cfg.queue_mb * 1024 * 1024),
+            types={k: message_class(ctx.registry.entry(k).message) for k in recorded_keys(ctx.registry)},
         )
         ctx.details["path"] = str(self.writer.path)
         self.reports = ReportWriter() if cfg.reports else None
@@ -126,8 +128,8 @@ class Recorder(Service):
                 f"skip names keys that are not recorded publications: {', '.join(sorted(unknown))}"
             )
         for key in recorded_keys(ctx.registry):
-            if key not in skip:
-                ctx.subscribe(key, lambda msg, k: self.writer.offer_publication(k, msg))
+            if key not in skip:  # bytes as they came: no decode, no worker, no re-encoding
+                ctx.subscribe_raw(key, lambda data, k, received: self.writer.offer_encoded(k, data, received))
         ctx.subscribe(TAP_KEY, lambda msg, _k: self.writer.offer_exchange(msg), concrete_key=TAP_SUBSCRIPTION)
         status = ctx.publisher(STATUS_KEY)
         self._stop = threading.Event()

@@ -21,7 +21,7 @@ import collections
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -44,11 +44,11 @@ ANNOTATIONS_SUFFIX = "/annotations"
 RECENT_IMAGES = 8
 
 
-@dataclass
+@dataclass(slots=True)
 class _Item:
-    kind: str  # "pub" or "tap"
+    kind: str  # "pub": an encoded publication (bytes); "tap": a decoded QueryExchange
     key: str
-    msg: Message
+    data: bytes | recorder_pb2.QueryExchange
     log_time: int
     size: int
 
@@ -57,7 +57,9 @@ class _BoundedQueue:
     """A FIFO bounded in entries and in payload bytes whose ``offer`` never waits.
 
     ``queue.Queue`` bounds entries only, and one camera frame is megabytes: a queue of small
-    setpoints and one of frames need the same protection."""
+    setpoints and one of frames need the same protection. The consumer takes everything queued at
+    once (:meth:`take_all`) and is woken only when the queue turns non-empty, so a 250 Hz stream
+    does not cost a thread switch per message."""
 
     def __init__(self, max_items: int, max_bytes: int) -> None:
         self.max_items, self.max_bytes = max_items, max_bytes
@@ -73,25 +75,35 @@ class _BoundedQueue:
                 return False
             self._items.append(item)
             self._bytes += size
-            self._cond.notify()
+            if len(self._items) == 1:
+                self._cond.notify()
             return True
 
-    def get(self) -> _Item | None:
+    def take_all(self) -> list[_Item | None]:
+        """Everything queued, in order, waiting until there is something."""
         with self._cond:
             while not self._items:
                 self._cond.wait()
-            item = self._items.popleft()
-            self._bytes -= item.size if item is not None else 0
-            return item
+            items = list(self._items)
+            self._items.clear()
+            self._bytes = 0
+            return items
 
     def __len__(self) -> int:
         return len(self._items)
 
 
-def _stamp_of(msg: Message, default: int) -> int:
-    if "header" in msg.DESCRIPTOR.fields_by_name and msg.header.stamp_ns:  # type: ignore[attr-defined]
-        return msg.header.stamp_ns  # type: ignore[attr-defined]
-    return default
+def _stamp_of(msg_type: type[Message], data: bytes, default: int) -> int:
+    """The header stamp of an encoded message whose type has a header, else ``default``.
+
+    Only such types are decoded (``RobotState``: a few microseconds); the rest keep their bytes."""
+    if "header" not in msg_type.DESCRIPTOR.fields_by_name:
+        return default
+    try:
+        stamp = msg_type.FromString(data).header.stamp_ns  # type: ignore[attr-defined]
+    except DecodeError:
+        return default
+    return stamp or default
 
 
 class RecordingWriter:
@@ -106,6 +118,7 @@ class RecordingWriter:
         max_items: int = 1024,
         max_bytes: int = 256 * 1024 * 1024,
         clock: Callable[[], int] = time.time_ns,
+        types: Mapping[str, type[Message]] | None = None,
     ) -> None:
         if compression not in mcap_file.COMPRESSIONS:
             raise ValueError(
@@ -114,6 +127,8 @@ class RecordingWriter:
         self.out_dir, self.instance = Path(out_dir), instance
         self.compression, self.foxglove, self.clock = compression, foxglove, clock
         self._queue = _BoundedQueue(max_items, max_bytes)
+        #: the message type of each published key (the registry's); offered messages add theirs
+        self.types: dict[str, type[Message]] = dict(types or {})
         self._lock = threading.Lock()
         self.dropped: collections.Counter[str] = collections.Counter()  # since start
         self._file_dropped: collections.Counter[str] = collections.Counter()  # in the open file
@@ -150,8 +165,14 @@ class RecordingWriter:
             self._file_dropped[key] += n
 
     def offer_publication(self, key: str, msg: Message, log_time: int | None = None) -> bool:
-        """Queue one publication; False (and counted) when it had to be dropped."""
-        item = _Item("pub", key, msg, log_time or self.clock(), msg.ByteSize())
+        """Queue one decoded publication (encoded again); False (and counted) when dropped."""
+        self.types.setdefault(key, type(msg))
+        return self.offer_encoded(key, msg.SerializeToString(), log_time)
+
+    def offer_encoded(self, key: str, data: bytes, log_time: int | None = None) -> bool:
+        """Queue one publication's bytes as they came off the bus (the recorder's raw
+        subscriptions: nothing decoded on the way in); False (and counted) when dropped."""
+        item = _Item("pub", key, data, log_time or self.clock(), len(data))
         # The episode boundaries are tiny and decide which file everything goes to: always kept.
         if self._queue.offer(item, force=key == POLICY_STATUS_KEY):
             return True
@@ -207,15 +228,18 @@ class RecordingWriter:
     # -- writer thread ---------------------------------------------------------------------------
 
     def _loop(self) -> None:
-        while (item := self._queue.get()) is not None:
-            try:
-                if item.kind == "pub":
-                    self._write_publication(item)
-                else:
-                    self._write_exchange(item)
-            except Exception:  # one bad message must not end the recording
-                log.exception("could not write a message on %s", item.key)
-                self._drop(item.key)
+        while True:
+            for item in self._queue.take_all():
+                if item is None:
+                    return
+                try:
+                    if item.kind == "pub":
+                        self._write_publication(item)
+                    else:
+                        self._write_exchange(item)
+                except Exception:  # one bad message must not end the recording
+                    log.exception("could not write a message on %s", item.key)
+                    self._drop(item.key)
 
     def _open(self, episode: dict[str, str]) -> McapFile:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -299,8 +323,12 @@ class RecordingWriter:
         log.info("recording episode %d", status.episode_id, extra={"path": str(self._file.path)})
 
     def _write_publication(self, item: _Item) -> None:
-        msg = item.msg
-        if item.key == POLICY_STATUS_KEY and isinstance(msg, policy_pb2.EpisodeStatus):
+        data: bytes = item.data  # type: ignore[assignment]
+        msg_type = self.types.get(item.key)
+        if msg_type is None:
+            raise ValueError(f"no message type known for {item.key}")
+        if item.key == POLICY_STATUS_KEY and msg_type is policy_pb2.EpisodeStatus:
+            msg = policy_pb2.EpisodeStatus.FromString(data)
             running = msg.outcome == policy_pb2.EPISODE_OUTCOME_RUNNING
             # the policy's start marker (its request in the details) even when a restarted policy
             # counts from 1 again; a new id alone for a policy that publishes no marker
@@ -309,11 +337,11 @@ class RecordingWriter:
                 self._start_episode(msg)
             self._last_status = msg
         f = self._file
-        channel = f.channel(item.key, type(msg), mcap_file.KIND_PUBLICATION)
-        f.write(channel, msg.SerializeToString(), item.log_time, _stamp_of(msg, item.log_time))
+        channel = f.channel(item.key, msg_type, mcap_file.KIND_PUBLICATION)
+        f.write(channel, data, item.log_time, _stamp_of(msg_type, data, item.log_time))
 
     def _write_exchange(self, item: _Item) -> None:
-        exchange: recorder_pb2.QueryExchange = item.msg  # type: ignore[assignment]
+        exchange: recorder_pb2.QueryExchange = item.data  # type: ignore[assignment]
         self._write_exchange_parts(exchange)
         if exchange.key in CARRIED_KEYS and not exchange.error:
             self._carried[exchange.key] = exchange

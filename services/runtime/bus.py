@@ -43,6 +43,8 @@ log = logging.getLogger(__name__)
 
 QueryHandler = Callable[[Message], Message]
 Callback = Callable[[Message, str], None]
+#: ``callback(payload, key, received_ns)`` of :meth:`Bus.subscribe_raw`.
+RawCallback = Callable[[bytes, str, int], None]
 
 TAP_KEY = "ltodo/tap/{service}/{instance}"
 """Registry key template of the query taps (see :class:`Tap`)."""
@@ -196,6 +198,15 @@ class Bus(ABC):
         """Call ``callback(msg, key)`` on the bus worker for every sample on ``key``.
 
         Undecodable samples are logged and dropped."""
+
+    @abstractmethod
+    def subscribe_raw(self, key: str, callback: RawCallback) -> None:
+        """Call ``callback(payload, key, received_ns)`` with every sample's bytes, undecoded, on the
+        thread that received it.
+
+        For consumers that keep bytes as they are (the recorder): a 250 Hz stream costs no decode,
+        no worker hand-off and no re-encoding. The callback runs on Zenoh's network thread, so it
+        must only queue the bytes and return; it never blocks."""
 
     @abstractmethod
     def queryable(
@@ -366,6 +377,15 @@ class ZenohBus(Bus):
 
         self._handlers.append(self.session.declare_subscriber(key, on_sample))
 
+    def subscribe_raw(self, key: str, callback: RawCallback) -> None:
+        def on_sample(sample: Any) -> None:
+            try:
+                callback(sample.payload.to_bytes(), str(sample.key_expr), time.time_ns())
+            except Exception:  # a handler bug must not reach Zenoh's thread
+                log.exception("raw subscriber of %s failed", key)
+
+        self._handlers.append(self.session.declare_subscriber(key, on_sample))
+
     def queryable(
         self,
         key: str,
@@ -516,6 +536,7 @@ class FakeBus(Bus):
     Several services may share one FakeBus to test their interplay without a network."""
 
     subscribers: list[tuple[str, type[Message], Callback]] = field(default_factory=list)
+    raw_subscribers: list[tuple[str, RawCallback]] = field(default_factory=list)
     queryables: list[tuple[str, type[Message], QueryHandler]] = field(default_factory=list)
     tokens: list[str] = field(default_factory=list)
     published: list[tuple[str, bytes]] = field(default_factory=list)
@@ -548,10 +569,17 @@ class FakeBus(Bus):
                     log.warning("dropped sample on %s: %s", key, exc)
                     continue
                 callback(msg, key)
+        for pattern, raw_callback in list(self.raw_subscribers):
+            if intersects(pattern, key):
+                raw_callback(payload, key, time.time_ns())
 
     def subscribe(self, key: str, msg_type: type[Message], callback: Callback) -> None:
         self._check_open()
         self.subscribers.append((key, msg_type, callback))
+
+    def subscribe_raw(self, key: str, callback: RawCallback) -> None:
+        self._check_open()
+        self.raw_subscribers.append((key, callback))
 
     def queryable(
         self,

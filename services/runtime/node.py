@@ -22,7 +22,7 @@ from typing import ClassVar
 from google.protobuf.message import Message
 
 from ltodo_msgs import common_pb2, health_pb2, message_class
-from services.runtime.bus import TAP_KEY, Bus, Publisher, QueryHandler, Tap, ZenohBus
+from services.runtime.bus import TAP_KEY, Bus, Publisher, QueryHandler, RawCallback, Tap, ZenohBus
 from services.runtime.config import ConfigError, RuntimeConfig, load_config
 from services.runtime.logs import setup_logging
 from services.runtime.registry import Declaration, Registry, RegistryError
@@ -91,6 +91,12 @@ class ServiceContext:
         actually subscribed, e.g. ``ltodo/tap/*/*`` for the template ``ltodo/tap/{service}/{instance}``)."""
         self._declaration(key, {"subscriber"})
         self.bus.subscribe(concrete_key or key, message_class(self.registry.entry(key).message), callback)
+
+    def subscribe_raw(self, key: str, callback: RawCallback, concrete_key: str | None = None) -> None:
+        """Subscribe to a declared key and get its samples' bytes, undecoded, on the receiving
+        thread (:meth:`Bus.subscribe_raw`: the callback must only queue them)."""
+        self._declaration(key, {"subscriber"})
+        self.bus.subscribe_raw(concrete_key or key, callback)
 
     def queryable(
         self, key: str, handler: QueryHandler, concrete_key: str | None = None, tap: bool = True

@@ -247,3 +247,34 @@ def test_a_full_queue_drops_and_counts_by_key_without_blocking(tmp_path):
     summary = rec.summary()
     assert summary["dropped"] == 27 and summary["dropped_by_key"] == expected
     assert summary["topics"]["ltodo/executor/setpoint"]["count"] == 4
+
+
+def test_publications_are_kept_byte_for_byte_with_their_header_stamps(system):
+    """The recorder subscribes raw: what went over the bus is what the file holds, undecoded and
+    not re-encoded (a field this build does not know survives), and a header's stamp is the
+    message's publish time."""
+    bus, rec = system
+    run_episode(bus, 1, seed=3)  # a file of its own for what follows
+    state = motion_pb2.RobotState(header=common_pb2.Header(stamp_ns=123_456_789), active_command_id=7)
+    unknown_field = b"\xf8\x3e\x05"  # field 999, varint 5: no message of ours has it
+    bus.deliver("ltodo/sim/robot_state", state.SerializeToString() + unknown_field)
+    rec.writer.close()
+    with open(rec.writer.files[-1], "rb") as f:
+        (message,) = [m for _s, c, m in make_reader(f).iter_messages(topics=["ltodo/sim/robot_state"]) if c]
+    assert message.data == state.SerializeToString() + unknown_field
+    assert message.publish_time == 123_456_789 and message.log_time != message.publish_time
+
+
+def test_fake_bus_raw_subscribers_get_the_bytes_even_undecodable_ones():
+    bus = FakeBus()
+    raw, typed = [], []
+    bus.subscribe_raw("ltodo/sim/**", lambda data, key, t: raw.append((data, key, t)))
+    bus.subscribe("ltodo/sim/clock", sim_pb2.SimClock, lambda msg, key: typed.append(msg))
+    bus.deliver("ltodo/sim/clock", sim_pb2.SimClock(step=4).SerializeToString())
+    bus.deliver("ltodo/sim/clock", b"\xff\xff")  # not a SimClock
+    assert [(d, k) for d, k, _ in raw] == [
+        (sim_pb2.SimClock(step=4).SerializeToString(), "ltodo/sim/clock"),
+        (b"\xff\xff", "ltodo/sim/clock"),
+    ]
+    assert all(t > 0 for _, _, t in raw)
+    assert [m.step for m in typed] == [4], "the typed subscriber drops what does not decode"
