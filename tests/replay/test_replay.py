@@ -36,7 +36,13 @@ def test_there_are_recorded_episodes():
 def test_replayed_decisions_match_the_recording(path, services_bus):
     recorded = episode_from_recording(open_recording(path))
     result = replay(recorded, services_bus)
-    assert result.same, f"{path.name}: the decisions changed:\n" + "\n".join(result.differences)
+    assert result.same, (
+        f"{path.name}: the decisions changed:\n"
+        + "\n".join(result.differences)
+        + "\n(a change of behaviour you intended: bash scripts/record-replays.sh. On a machine of another "
+        "CPU type than the one that recorded them, torch picks other kernels and the tracer carries "
+        "their last-bit differences into other traces: re-record there, see README)"
+    )
     assert len(result.decisions) == len(recorded.decisions)
 
 
