@@ -32,7 +32,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from services import launcher
 
@@ -243,46 +245,69 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return _with_stack(args, "episode", body)
 
 
-def cmd_experiment_inspect(args: argparse.Namespace) -> int:
-    from ltodo.experiments import inspection as I
-    from services.experiment import (
-        ExperimentError,
-        code_version,
-        run_inspect_experiment,
-        write_inspect_results,
-    )
-    from services.runtime.bus import BusError
-
+def _experiment_args_ok(args: argparse.Namespace, tiers: Mapping[str, object], default_actions: int) -> bool:
+    """The checks both kinds of ``ltodo experiment`` make before anything starts (the kind's action
+    budget filled in when not given); says what is wrong on stderr."""
     if args.max_actions is None:
-        args.max_actions = 2
-    if args.tier not in I.TIERS:
-        print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(I.TIERS)}", file=sys.stderr)
-        return 2
+        args.max_actions = default_actions
+    if args.tier not in tiers:
+        print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(tiers)}", file=sys.stderr)
+        return False
     if args.trials < 1 or args.max_actions < 1:
         print("ltodo experiment: --trials and --max-actions must be >= 1", file=sys.stderr)
-        return 2
+        return False
+    return True
+
+
+def _run_experiment(
+    args: argparse.Namespace,
+    run: Callable[[Any, Path | None], tuple[Any, list]],
+    table: Callable[[list], str],
+    write: Callable[[Any, list, str], None],
+) -> int:
+    """Run an experiment on the stack and report it the same way for both kinds: ``run(bus, jsonl)``
+    gives (summary, results), printed with ``table`` and, unless ``--no-write``, written with
+    ``write(summary, results, code)``. The commit is taken now: the run may outlast HEAD."""
+    from services.experiment import ExperimentError, code_version
+    from services.runtime.bus import BusError
+
     code = code_version()
 
     def body(bus) -> int:
         try:
-            summary, results = run_inspect_experiment(
-                bus, args.tier, args.trials, args.seed, args.tracer, args.max_actions,
-                jsonl=Path(args.jsonl) if args.jsonl else None,
-            )  # fmt: skip
+            summary, results = run(bus, Path(args.jsonl) if args.jsonl else None)
         except (BusError, ExperimentError) as exc:
             print(f"ltodo experiment: {exc}", file=sys.stderr)
             return 1
-        print(I.table([summary]))
+        print(table([summary]))
         if not args.no_write:
-            argv = (
-                f"ltodo experiment inspect --tier {args.tier} --trials {args.trials} --seed {args.seed} "
-                f"--tracer {args.tracer}"
-            )
-            write_inspect_results(summary, results, argv, code=code)
+            write(summary, results, code)
             print("written to EXPERIMENTS.md")
         return 0
 
     return _with_stack(args, "experiment", body)
+
+
+def cmd_experiment_inspect(args: argparse.Namespace) -> int:
+    from ltodo.experiments import inspection as I
+    from services.experiment import run_inspect_experiment, write_inspect_results
+
+    if not _experiment_args_ok(args, I.TIERS, default_actions=2):
+        return 2
+
+    def run(bus, jsonl: Path | None):
+        return run_inspect_experiment(
+            bus, args.tier, args.trials, args.seed, args.tracer, args.max_actions, jsonl=jsonl
+        )
+
+    def write(summary, results, code: str) -> None:
+        argv = (
+            f"ltodo experiment inspect --tier {args.tier} --trials {args.trials} --seed {args.seed} "
+            f"--tracer {args.tracer}"
+        )
+        write_inspect_results(summary, results, argv, code=code)
+
+    return _run_experiment(args, run, I.table, write)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -290,43 +315,19 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     if args.kind == "inspect":
         return cmd_experiment_inspect(args)
-    if args.max_actions is None:
-        args.max_actions = 12
-    from services.experiment import ExperimentError, run_experiment, write_results
-    from services.runtime.bus import BusError
+    from services.experiment import run_experiment, write_results
 
-    if args.tier not in U.TIERS:
-        print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(U.TIERS)}", file=sys.stderr)
-        return 2
-    if args.trials < 1 or args.max_actions < 1:
-        print("ltodo experiment: --trials and --max-actions must be >= 1", file=sys.stderr)
+    if not _experiment_args_ok(args, U.TIERS, default_actions=12):
         return 2
 
-    from services.experiment import code_version
+    def run(bus, jsonl: Path | None):
+        return run_experiment(bus, args.tier, args.trials, args.seed, args.max_actions, jsonl=jsonl)
 
-    code = code_version()
+    def write(summary, results, code: str) -> None:
+        argv = f"ltodo experiment untangle --tier {args.tier} --trials {args.trials} --seed {args.seed}"
+        write_results(args.tier, summary, results, argv, code=code)
 
-    def body(bus) -> int:
-        try:
-            summary, results = run_experiment(
-                bus,
-                args.tier,
-                args.trials,
-                args.seed,
-                args.max_actions,
-                jsonl=Path(args.jsonl) if args.jsonl else None,
-            )
-        except (BusError, ExperimentError) as exc:
-            print(f"ltodo experiment: {exc}", file=sys.stderr)
-            return 1
-        print(U.table([summary]))
-        if not args.no_write:
-            argv = f"ltodo experiment untangle --tier {args.tier} --trials {args.trials} --seed {args.seed}"
-            write_results(args.tier, summary, results, argv, code=code)
-            print("written to EXPERIMENTS.md")
-        return 0
-
-    return _with_stack(args, "experiment", body)
+    return _run_experiment(args, run, U.table, write)
 
 
 BENCHMARKS = {

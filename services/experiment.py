@@ -5,18 +5,22 @@ load a seeded scenario (``ltodo/sim/scenario``), read its ground truth, ask the 
 episode (``ltodo/policy/episode``) while following its decisions (``ltodo/policy/decision``),
 then read the ground truth again. The policy itself never sees ground truth; only this scorer
 does. :func:`run_experiment` repeats it over a tier and writes the Table-10-shaped results to
-``EXPERIMENTS.md`` (:mod:`ltodo.experiments.untangling` scores and formats).
+``EXPERIMENTS.md`` (:mod:`ltodo.experiments.untangling` scores and formats);
+:func:`run_inspect_experiment` does the same for inspection (:mod:`ltodo.experiments.inspection`).
+Both are :func:`run_trials` with a per-trial scorer of their own.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import asdict
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -285,17 +289,103 @@ def write_results(
     path: Path = RESULTS,
     code: str = "",
 ) -> None:
+    """The tier's section of EXPERIMENTS.md (one per tier, the latest run)."""
+    _write_section(
+        f"untangle-{tier}",
+        f"Untangling, tier {tier} ({', '.join(U.TIERS[tier])})",
+        argv,
+        code,
+        f"{U.table([summary])}\n\n<details><summary>episodes</summary>\n\n{episode_rows(results)}\n\n"
+        "</details>\n",
+        path,
+    )
+
+
+def _write_section(key: str, heading: str, argv: str, code: str, content: str, path: Path) -> None:
+    """Section ``key`` of the results file: ``heading``, the command and the commit it ran from,
+    then ``content``. Shared by both kinds of experiment so their sections read alike; a missing
+    file is started with :data:`HEADER`."""
     from benchmarks.results import write_section
 
-    body = (
-        f"### Untangling, tier {tier} ({', '.join(U.TIERS[tier])})\n\n"
-        f"`{argv}` (code: commit {code or code_version()} when the run started)\n\n"
-        f"{U.table([summary])}\n\n<details><summary>episodes</summary>\n\n{episode_rows(results)}\n\n"
-        "</details>\n"
-    )
+    commit = code or code_version()
+    body = f"### {heading}\n\n`{argv}` (code: commit {commit} when the run started)\n\n{content}"
     if not path.exists():
         path.write_text(HEADER)
-    write_section(f"untangle-{tier}", body, path=path, mirror=None)
+    write_section(key, body, path=path, mirror=None)
+
+
+R = TypeVar("R")
+
+
+@dataclass(frozen=True)
+class Trial(Generic[R]):
+    """One finished trial, as a per-trial scorer hands it to :func:`run_trials`."""
+
+    result: R
+    line: str  # the trial's line on the terminal
+    record: dict[str, Any]  # the trial's line in the jsonl file
+
+
+def run_trials(
+    tiers: Mapping[str, object],
+    tier: str,
+    trials: int,
+    seed: int,
+    scorer: Callable[[], Callable[[int, int], Trial[R]]],
+    desc: str,
+    tally: Callable[[list[R]], str],
+    progress: bool = True,
+    jsonl: Path | None = None,
+    json_default: Callable[[Any], Any] | None = None,
+) -> list[R]:
+    """``trials`` seeded trials of ``tier`` (a key of ``tiers``), one at a time: what untangling
+    and inspection experiments share, so both check, show and keep their trials the same way.
+
+    ``scorer()`` is called once, after the checks (a refused request builds nothing, subscribes to
+    nothing), and gives the per-trial function ``(k, seed + k) -> Trial``. A progress bar (``desc``,
+    with ``tally(results so far)``) shows on a terminal, else each trial's line is printed; with
+    ``jsonl`` each trial's record is appended as soon as it ends (``json_default`` as
+    :func:`json.dumps`'s ``default``), so an interrupted run keeps the trials it finished.
+    """
+    if tier not in tiers:
+        raise ExperimentError(f"unknown tier {tier!r}; tiers: {', '.join(tiers)}")
+    if trials < 1:
+        raise ExperimentError(f"trials must be >= 1, got {trials}")
+    from tqdm import tqdm
+
+    score = scorer()
+    results: list[R] = []
+    bar = tqdm(range(trials), desc=desc, unit="episode", disable=not (progress and sys.stderr.isatty()))
+    for k in bar:
+        trial = score(k, seed + k)
+        results.append(trial.result)
+        bar.set_postfix_str(tally(results))
+        if bar.disable:
+            print(trial.line, flush=True)
+        else:
+            tqdm.write(trial.line)
+        if jsonl is not None:
+            with jsonl.open("a") as f:
+                f.write(json.dumps(trial.record, default=json_default) + "\n")
+    return results
+
+
+def _untangle_scorer(bus: Bus, tier: str, max_actions: int) -> Callable[[int, int], Trial[U.EpisodeResult]]:
+    """Trial ``k`` of an untangling run: an episode of the tier's ``k``-th scenario."""
+    runner = EpisodeRunner(bus)
+
+    def trial(k: int, seed: int) -> Trial[U.EpisodeResult]:
+        scenario = U.scenario_for(tier, k)
+        result, _status, decisions = runner.run(tier, scenario, seed, max_actions)
+        s = U.score(result)
+        line = (
+            f"{tier} {scenario} seed {seed}: {', '.join(result.initial_types)} -> "
+            f"{', '.join(result.final_types)}, {result.actions} actions, {result.stop_reason}, "
+            f"mode {s.mode or '-'} ({s.note}), {result.wall_seconds:.0f} s"
+        )
+        return Trial(result, line, {**asdict(result), "score": asdict(s), "decisions": len(decisions)})
+
+    return trial
 
 
 def run_experiment(
@@ -308,38 +398,17 @@ def run_experiment(
     jsonl: Path | None = None,
 ) -> tuple[U.TierSummary, list[U.EpisodeResult]]:
     """``trials`` seeded episodes of ``tier`` (seeds ``seed .. seed + trials - 1``)."""
-    if tier not in U.TIERS:
-        raise ExperimentError(f"unknown tier {tier!r}; tiers: {', '.join(U.TIERS)}")
-    if trials < 1:
-        raise ExperimentError(f"trials must be >= 1, got {trials}")
-    from tqdm import tqdm
-
-    runner = EpisodeRunner(bus)
-    results: list[U.EpisodeResult] = []
-    bar = tqdm(
-        range(trials), desc=f"untangle {tier}", unit="episode", disable=not (progress and sys.stderr.isatty())
+    results = run_trials(
+        U.TIERS,
+        tier,
+        trials,
+        seed,
+        functools.partial(_untangle_scorer, bus, tier, max_actions),
+        desc=f"untangle {tier}",
+        tally=lambda rs: f"first knot {sum(U.score(r).first_knot for r in rs)}/{len(rs)}",
+        progress=progress,
+        jsonl=jsonl,
     )
-    for k in bar:
-        scenario = U.scenario_for(tier, k)
-        result, _status, decisions = runner.run(tier, scenario, seed + k, max_actions)
-        results.append(result)
-        s = U.score(result)
-        done = sum(U.score(r).first_knot for r in results)
-        bar.set_postfix_str(f"first knot {done}/{len(results)}")
-        line = (
-            f"{tier} {scenario} seed {seed + k}: {', '.join(result.initial_types)} -> "
-            f"{', '.join(result.final_types)}, {result.actions} actions, {result.stop_reason}, "
-            f"mode {s.mode or '-'} ({s.note}), {result.wall_seconds:.0f} s"
-        )
-        if bar.disable:
-            print(line, flush=True)
-        else:
-            tqdm.write(line)
-        if jsonl is not None:
-            with jsonl.open("a") as f:
-                f.write(
-                    json.dumps({**asdict(result), "score": asdict(s), "decisions": len(decisions)}) + "\n"
-                )
     return U.summarise(tier, results), results
 
 
@@ -369,21 +438,38 @@ def write_inspect_results(
     code: str = "",
 ) -> None:
     """The tier's section of EXPERIMENTS.md (one per tier and tracer, the latest run)."""
-    from benchmarks.results import write_section
-
     t = summary.tier
-    body = (
-        f"### Inspection, tier {t} ({I.TIERS[t]}), {summary.tracer} tracer\n\n"
-        f"`{argv}` (code: commit {code or code_version()} when the run started)\n\n"
+    _write_section(
+        f"inspect-{t}-{summary.tracer}",
+        f"Inspection, tier {t} ({I.TIERS[t]}), {summary.tracer} tracer",
+        argv,
+        code,
         f"{I.table([summary])}\n\n{I.paper_note()}\n\n"
         f"Wrong path: more than {I.WRONG_FRACTION:.0%} of the path farther than {I.PATH_TOL:.0f} px from the "
         f"true centreline, or more than {I.WRONG_FRACTION:.0%} of the centreline farther than "
         f"{I.COVER_TOL:.0f} px from the path.\n\n"
-        f"<details><summary>episodes</summary>\n\n{inspect_rows(results)}\n\n</details>\n"
+        f"<details><summary>episodes</summary>\n\n{inspect_rows(results)}\n\n</details>\n",
+        path,
     )
-    if not path.exists():
-        path.write_text(HEADER)
-    write_section(f"inspect-{t}-{summary.tracer}", body, path=path, mirror=None)
+
+
+def _inspect_scorer(
+    bus: Bus, tier: str, tracer: str, max_actions: int
+) -> Callable[[int, int], Trial[I.InspectResult]]:
+    """Trial ``k`` of an inspection run: the tier's one scenario, scenario seed ``seed + k``."""
+    runner = InspectRunner(bus)
+
+    def trial(_k: int, seed: int) -> Trial[I.InspectResult]:
+        result, _status, decisions = runner.inspect(tier, seed, tracer, max_actions)
+        line = (
+            f"{tier} {result.scenario} seed {result.seed} cable {result.cable} ({tracer}): first look "
+            f"{result.first_outcome()}, final {result.outcome()} ({result.answer or result.stop_reason}), "
+            f"{result.looks} look(s), {result.perturbations} perturbation(s), doubts {result.doubts or '-'}, "
+            f"{result.wall_seconds:.0f} s" + (f", error: {result.error}" if result.error else "")
+        )
+        return Trial(result, line, {**asdict(result), "decisions": len(decisions)})
+
+    return trial
 
 
 def run_inspect_experiment(
@@ -397,36 +483,16 @@ def run_inspect_experiment(
     jsonl: Path | None = None,
 ) -> tuple[I.TierSummary, list[I.InspectResult]]:
     """``trials`` seeded inspections of ``tier`` (seeds ``seed .. seed + trials - 1``), one at a time."""
-    if tier not in I.TIERS:
-        raise ExperimentError(f"unknown tier {tier!r}; tiers: {', '.join(I.TIERS)}")
-    if trials < 1:
-        raise ExperimentError(f"trials must be >= 1, got {trials}")
-    from tqdm import tqdm
-
-    runner = InspectRunner(bus)
-    results: list[I.InspectResult] = []
-    bar = tqdm(
-        range(trials),
+    results = run_trials(
+        I.TIERS,
+        tier,
+        trials,
+        seed,
+        functools.partial(_inspect_scorer, bus, tier, tracer, max_actions),
         desc=f"inspect {tier} {tracer}",
-        unit="episode",
-        disable=not (progress and sys.stderr.isatty()),
+        tally=lambda rs: f"success {sum(r.outcome() == 'success' for r in rs)}/{len(rs)}",
+        progress=progress,
+        jsonl=jsonl,
+        json_default=float,  # numpy numbers in the answer scores
     )
-    for k in bar:
-        result, _status, decisions = runner.inspect(tier, seed + k, tracer, max_actions)
-        results.append(result)
-        done = sum(r.outcome() == "success" for r in results)
-        bar.set_postfix_str(f"success {done}/{len(results)}")
-        line = (
-            f"{tier} {result.scenario} seed {result.seed} cable {result.cable} ({tracer}): first look "
-            f"{result.first_outcome()}, final {result.outcome()} ({result.answer or result.stop_reason}), "
-            f"{result.looks} look(s), {result.perturbations} perturbation(s), doubts {result.doubts or '-'}, "
-            f"{result.wall_seconds:.0f} s" + (f", error: {result.error}" if result.error else "")
-        )
-        if bar.disable:
-            print(line, flush=True)
-        else:
-            tqdm.write(line)
-        if jsonl is not None:
-            with jsonl.open("a") as f:
-                f.write(json.dumps({**asdict(result), "decisions": len(decisions)}, default=float) + "\n")
     return I.summarise(tier, tracer, results), results

@@ -122,3 +122,65 @@ def test_topology_traces_without_an_image_fail_clearly(monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdin", io.StringIO(json.dumps(doc)))
     assert cli.main(["topology", "-"]) == 2
     assert "without an image" in capsys.readouterr().err
+
+
+def _experiment_args(*argv: str):
+    return cli.build_parser().parse_args(["experiment", *argv])
+
+
+@pytest.mark.parametrize(
+    ("argv", "error"),
+    [
+        (["untangle", "--tier", "A1"], "unknown tier 'A1'; tiers: D1, D2, D3"),
+        (["inspect", "--tier", "D1"], "unknown tier 'D1'; tiers: A1, A2, A3"),
+        (["untangle", "--tier", "D1", "--trials", "0"], "--trials and --max-actions must be >= 1"),
+        (["inspect", "--tier", "A1", "--max-actions", "0"], "--trials and --max-actions must be >= 1"),
+    ],
+)
+def test_experiment_arguments_are_checked_before_any_stack_starts(argv, error, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_with_stack", lambda *a: pytest.fail("a stack was started"))
+    assert cli.main(["experiment", *argv]) == 2
+    assert capsys.readouterr().err == f"ltodo experiment: {error}\n"
+
+
+@pytest.mark.parametrize(("kind", "tier", "default"), [("untangle", "D2", 12), ("inspect", "A3", 2)])
+def test_each_experiment_kind_has_its_own_action_budget(kind, tier, default):
+    from ltodo.experiments import inspection, untangling
+
+    tiers = untangling.TIERS if kind == "untangle" else inspection.TIERS
+    args = _experiment_args(kind, "--tier", tier)
+    assert cli._experiment_args_ok(args, tiers, default) and args.max_actions == default
+    args = _experiment_args(kind, "--tier", tier, "--max-actions", "5")
+    assert cli._experiment_args_ok(args, tiers, default) and args.max_actions == 5
+
+
+def test_an_experiment_prints_its_table_and_writes_unless_told_not_to(monkeypatch, capsys, tmp_path):
+    import services.experiment as E
+
+    monkeypatch.setattr(E, "code_version", lambda: "c0de")
+    monkeypatch.setattr(cli, "_with_stack", lambda args, name, body: body("the bus"))
+    asked, written = [], []
+
+    def run(bus, jsonl):
+        asked.append((bus, jsonl))
+        return "summary", ["result"]
+
+    def write(summary, results, code):
+        written.append((summary, results, code))
+
+    args = _experiment_args("untangle", "--tier", "D1", "--jsonl", str(tmp_path / "r.jsonl"))
+    assert cli._run_experiment(args, run, lambda s: f"table of {s}", write) == 0
+    assert asked == [("the bus", tmp_path / "r.jsonl")] and written == [("summary", ["result"], "c0de")]
+    assert capsys.readouterr().out == "table of ['summary']\nwritten to EXPERIMENTS.md\n"
+
+    args = _experiment_args("inspect", "--tier", "A1", "--no-write")
+    assert cli._run_experiment(args, run, lambda s: "table", write) == 0
+    assert asked[-1] == ("the bus", None) and len(written) == 1
+    assert capsys.readouterr().out == "table\n"
+
+    def refused(bus, jsonl):
+        raise E.ExperimentError("no such scene")
+
+    assert cli._run_experiment(args, refused, lambda s: "table", write) == 1
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == "ltodo experiment: no such scene\n"
