@@ -12,9 +12,10 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, NoReturn
 
-from ltodo.policy.ports import Camera, Decision, DecisionLog, Perception, Robot, Topology
+from ltodo.policy.actions import Action
+from ltodo.policy.ports import Camera, Decision, DecisionLog, MotionOutcome, Perception, Robot, Topology
 
 
 class UnknownTask(ValueError):
@@ -72,14 +73,59 @@ class EpisodeReport:
 
 
 class Policy(abc.ABC):
-    """One task's decision loop over :class:`Ports`."""
+    """One task's decision loop over :class:`Ports`.
+
+    A policy that moves the cable runs each primitive through :meth:`_run_primitive`, so every
+    task counts actions, times them and says their outcomes alike; it then sets ``ports``,
+    ``actions`` and ``compute`` in :meth:`run` and defines :meth:`_decide` and :meth:`_finish`."""
 
     task: ClassVar[str]
     default_actions: ClassVar[int] = 10
 
+    ports: Ports
+    actions: int  # primitives the robot accepted so far
+    compute: list[float]  # per accepted primitive: seconds from its frame's capture to its plan
+
     @abc.abstractmethod
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
         """Run one episode to its end."""
+
+    def _decide(self, branch: str, reason: str, **kw) -> Decision:
+        """Record and publish one decision (defined by the policies that run primitives)."""
+        raise NotImplementedError(f"{type(self).__name__} publishes no decisions")
+
+    def _finish(self, outcome: str, reason: str, message: str) -> NoReturn:
+        """End the episode (defined by the policies that run primitives)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot end an episode early")
+
+    def _run_primitive(self, branch: str, reason: str, action: Action, since: float, **kw) -> MotionOutcome:
+        """Decide ``action`` (a ``branch`` decision with ``reason`` and ``kw``), run it and record
+        what the robot did with it.
+
+        A refused primitive moved nothing: it is returned as it is, uncounted, and what to try
+        next (and how to say the refusal) is the caller's. An accepted one is counted, its compute
+        time recorded (from ``since``, the capture of the frame it was chosen on, to its planned
+        motion) and its outcome said; a failed one ends the episode (``manipulation_failure``)."""
+        decided = self.ports.clock()
+        self._decide(branch, reason, action=action, **kw)
+        outcome = self.ports.robot.run(action)
+        if outcome.status == "refused":
+            return outcome
+        self.actions += 1
+        planned_at = decided + outcome.planning_seconds
+        self.compute.append(max(planned_at - since, 0.0))
+        self._decide(
+            "outcome",
+            f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
+            action=action,
+            outcome=outcome,
+            compute_seconds=self.compute[-1],
+        )
+        if outcome.status == "failed":
+            self._finish(
+                "failed", "manipulation_failure", f"{action.name} failed: {outcome.code} {outcome.message}"
+            )
+        return outcome
 
 
 POLICIES: dict[str, type[Policy]] = {}

@@ -40,7 +40,7 @@ from ltodo.perception.adapters import Adapter, AdapterParams, find_adapters
 from ltodo.policy.actions import Perturbation
 from ltodo.policy.base import EpisodeReport, EpisodeSpec, Policy, Ports, register
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
-from ltodo.policy.ports import CableTrace, Decision, Frame, MotionOutcome, Traced
+from ltodo.policy.ports import CableTrace, Decision, Frame, Traced
 
 
 @dataclass(frozen=True)
@@ -409,11 +409,9 @@ class Inspect(Policy):
         for tried, action in enumerate(candidates(), start=1):
             if tried > p.max_refusals:
                 break
-            decided = self.ports.clock()
-            self._decide(
-                "perturb", reason if tried == 1 else f"{reason} (alternative {tried})", action=action
+            outcome = self._run_primitive(
+                "perturb", reason if tried == 1 else f"{reason} (alternative {tried})", action, self.t_look
             )
-            outcome = self.ports.robot.run(action)
             if outcome.status == "refused":
                 self._decide(
                     "refused",
@@ -422,24 +420,8 @@ class Inspect(Policy):
                     outcome=outcome,
                 )
                 continue
-            self._outcome(action, outcome, decided)
             return True
         return False
-
-    def _outcome(self, action: Perturbation, outcome: MotionOutcome, decided: float) -> None:
-        self.actions += 1
-        self.compute.append(max(decided + outcome.planning_seconds - self.t_look, 0.0))
-        self._decide(
-            "outcome",
-            f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
-            action=action,
-            outcome=outcome,
-            compute_seconds=self.compute[-1],
-        )
-        if outcome.status == "failed":
-            self._finish(
-                "failed", "manipulation_failure", f"{action.name} failed: {outcome.code} {outcome.message}"
-            )
 
     # --- answering ----------------------------------------------------------------------------
     def _answer(self, look: Look, sure: bool, why: str = "") -> NoReturn:

@@ -540,8 +540,12 @@ class Untangle(Policy):
             first = first or action
             if tried > self.params.max_refusals:
                 break
-            outcome = self._run(
-                branch, reason if tried == 1 else f"{reason} (alternative {tried})", action, **kw
+            outcome = self._run_primitive(
+                branch,
+                reason if tried == 1 else f"{reason} (alternative {tried})",
+                action,
+                self.t_perceived,  # compute per action: from this iteration's capture to the plan
+                **kw,
             )
             if outcome.status != "refused":
                 return outcome
@@ -552,29 +556,6 @@ class Untangle(Policy):
                 outcome=outcome,
             )
         return self._into_reach(branch, first)
-
-    def _run(self, branch: str, reason: str, action: Action, **kw) -> MotionOutcome:
-        decided = self.ports.clock()
-        self._decide(branch, reason, action=action, **kw)
-        outcome = self.ports.robot.run(action)
-        if outcome.status == "refused":
-            return outcome
-        self.actions += 1
-        # compute per action: from the capture of this iteration to the accepted (planned) motion
-        planned_at = decided + outcome.planning_seconds
-        self.compute.append(max(planned_at - self.t_perceived, 0.0))
-        self._decide(
-            "outcome",
-            f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
-            action=action,
-            outcome=outcome,
-            compute_seconds=self.compute[-1],
-        )
-        if outcome.status == "failed":
-            self._finish(
-                "failed", "manipulation_failure", f"{action.name} failed: {outcome.code} {outcome.message}"
-            )
-        return outcome
 
     def _into_reach(self, branch: str, first: Action | None) -> MotionOutcome:
         """Nothing near the chosen points could be grasped: drag the nearest reachable cable point
