@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -28,6 +29,24 @@ def check_runtime(runtime: str) -> str:
     if runtime not in RUNTIMES:
         raise ValueError(f"unknown runtime {runtime!r}; expected one of {', '.join(RUNTIMES)}")
     return runtime
+
+
+class _Module(Protocol):
+    """What :func:`choose_runtime` needs of a torch network (torch is not imported here)."""
+
+    def eval(self: _M) -> _M: ...
+
+
+_M = TypeVar("_M", bound=_Module)
+
+
+def choose_runtime(model: _M | None, onnx: OnnxModel | None) -> tuple[_M | None, str]:
+    """(the torch ``model`` in eval mode, ``"torch"``) or (None, ``"onnx"``) for the exported
+    ``onnx`` network: a network class is built from exactly one of them, so it refuses both or
+    neither (ValueError) here, once for every network that can run either way."""
+    if (model is None) == (onnx is None):
+        raise ValueError("give the torch model or the exported network (onnx), one of them")
+    return (None, "onnx") if model is None else (model.eval(), "torch")
 
 
 def onnx_path(weights: str | Path) -> Path:

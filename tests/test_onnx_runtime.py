@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from ltodo.onnx_runtime import load_exported, onnx_path
+from ltodo.onnx_runtime import choose_runtime, load_exported, onnx_path
 from ltodo.perception.endpoint_model import EndpointDetector
 from ltodo.perception.learned import LearnedTracer
 from ltodo.perception.pipeline import DEFAULT_ENDPOINT_WEIGHTS, DEFAULT_WEIGHTS, trace_image
@@ -126,3 +126,24 @@ def test_stale_or_missing_export_is_refused(tmp_path) -> None:
         load_exported(weights, "ltodo-classifier")
     with pytest.raises(ValueError, match="unknown runtime"):
         LearnedTracer.load(DEFAULT_WEIGHTS, runtime="tensorrt")
+
+
+def test_a_network_runs_on_the_runtime_it_was_given_and_only_one() -> None:
+    net = torch.nn.Linear(2, 2).train()
+    model, runtime = choose_runtime(net, None)
+    assert model is net and runtime == "torch" and not net.training  # eval mode: inference only
+    exported = load_exported(DEFAULT_ENDPOINT_WEIGHTS, "ltodo-endpoints")
+    assert choose_runtime(None, exported) == (None, "onnx")
+    for both_or_neither in [(net, exported), (None, None)]:
+        with pytest.raises(ValueError, match="one of them"):
+            choose_runtime(*both_or_neither)
+
+
+@pytest.mark.parametrize("network", [LearnedTracer, EndpointDetector])
+def test_network_classes_refuse_both_runtimes_or_neither(network) -> None:
+    with pytest.raises(ValueError, match="give the torch model or the exported network"):
+        network(None, None)
+    t = network.load(
+        DEFAULT_WEIGHTS if network is LearnedTracer else DEFAULT_ENDPOINT_WEIGHTS, runtime="onnx"
+    )
+    assert (t.model, t.runtime) == (None, "onnx") and t.onnx is not None

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
+from ltodo.onnx_runtime import OnnxModel, check_runtime, choose_runtime, load_exported
 from ltodo.perception.mask import background, check_rgb
 from ltodo.training import Resumable
 
@@ -201,11 +201,8 @@ class EndpointDetector:
         params: DetectParams | None = None,
         onnx: OnnxModel | None = None,
     ) -> None:
-        if (model is None) == (onnx is None):
-            raise ValueError("give the torch model or the exported network (onnx), one of them")
-        self.model = None if model is None else model.eval()
+        self.model, self.runtime = choose_runtime(model, onnx)
         self.onnx = onnx
-        self.runtime = "torch" if onnx is None else "onnx"
         self.cfg = cfg
         self.params = params or DetectParams()
 

@@ -67,7 +67,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ltodo.image_ops import bilinear, rotated_grid
-from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
+from ltodo.onnx_runtime import OnnxModel, check_runtime, choose_runtime, load_exported
 from ltodo.perception.analytic import AnalyticParams, AnalyticTracer, cable_width, snap
 from ltodo.perception.mask import ColourMatch, cable_mask, check_rgb, colour_distance, colour_match_at
 from ltodo.perception.trace import (
@@ -249,11 +249,8 @@ class LearnedTracer:
         params: LearnedParams | None = None,
         onnx: OnnxModel | None = None,
     ) -> None:
-        if (model is None) == (onnx is None):
-            raise ValueError("give the torch model or the exported network (onnx), one of them")
-        self.model = None if model is None else model.eval()
+        self.model, self.runtime = choose_runtime(model, onnx)
         self.onnx = onnx
-        self.runtime = "torch" if onnx is None else "onnx"
         self.cfg = cfg
         self.p = params or LearnedParams()
         self._uv: tuple[np.ndarray, np.ndarray] | None = None
