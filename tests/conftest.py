@@ -1,18 +1,24 @@
-"""Shared fixtures: a real Zenoh router on loopback, the built executor, free ports."""
+"""Shared fixtures: a real Zenoh router on loopback, the built executor, free ports, whole stacks."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 import pytest
 
 from services import launcher
+
+if TYPE_CHECKING:
+    from services.experiment import EpisodeRunner
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -160,3 +166,45 @@ def bus(router: str):
         yield b
     finally:
         b.close()
+
+
+R = TypeVar("R", bound="EpisodeRunner")
+
+# The policy's wall-clock limit in a whole-stack test: the episodes are deterministic (lockstep),
+# only their wall time depends on the machine, and a busy CI machine must not make one time out.
+EPISODE_TIME_LIMIT = "7200"
+
+
+@contextlib.contextmanager
+def _whole_stack(run_dir: Path, runner: type[R] | None = None, timeout: float = 120.0) -> Iterator[R]:
+    from services.experiment import EpisodeRunner
+    from services.runtime.bus import ZenohBus
+
+    mp = pytest.MonkeyPatch()
+    mp.setenv("LTODO_TIME_LIMIT", EPISODE_TIME_LIMIT)
+    stack = launcher.Stack(run_dir=run_dir, port=launcher.free_port())
+    try:
+        stack.start(timeout=timeout)
+        bus = ZenohBus.open("client", [stack.endpoint], [])
+        try:
+            yield (runner or EpisodeRunner)(bus)
+        finally:
+            bus.close()
+    finally:
+        stack.stop()  # the recorder closes its files (and writes their reports) on SIGTERM
+        mp.undo()
+
+
+@pytest.fixture(scope="session")
+def stack_runner(executor_bin: Path) -> Callable[..., AbstractContextManager]:
+    """Factory of whole stacks for the tests that run real episodes over them: router, executor-rs
+    and every service as separate processes on loopback (the local launcher, as ``ltodo up``).
+
+    ``with stack_runner(run_dir, InspectRunner) as runner:`` starts one in ``run_dir`` on a free
+    port (``timeout`` seconds to be ready, 120 by default) with the policy's wall-clock limit
+    lifted (``LTODO_TIME_LIMIT``, :data:`EPISODE_TIME_LIMIT`), and gives a runner (default
+    :class:`~services.experiment.EpisodeRunner`) on a client bus; leaving the block closes the bus,
+    stops the stack and restores the environment. A context manager rather than a fixture of its
+    own, so a module fixture can keep the stack for all its tests or stop it before reading what
+    it recorded."""
+    return _whole_stack

@@ -7,35 +7,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services import launcher
 from services.episode_view import draw_step, episode_steps
-from services.experiment import EpisodeRunner
 from services.policy.replay import episode_from_recording, replay
 from services.recorder.reader import open_recording
-from services.runtime.bus import ZenohBus
 from tests.viz import browser
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory, executor_bin):
+def recorded(stack_runner, tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("stack")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("LTODO_TIME_LIMIT", "7200")
-    stack = launcher.Stack(run_dir=run_dir, port=launcher.free_port())
-    try:
-        stack.start(timeout=120)
-        bus = ZenohBus.open("client", [stack.endpoint], [])
-        try:
-            _result, status, decisions = EpisodeRunner(bus).run(
-                "D1", "overhand", 1, max_actions=1, timeout=3600
-            )
-        finally:
-            bus.close()
-    finally:
-        stack.stop()
-        mp.undo()
+    with stack_runner(run_dir) as runner:  # stopped before the recording is read: its file closed
+        _result, status, decisions = runner.run("D1", "overhand", 1, max_actions=1, timeout=3600)
     (path,) = sorted((run_dir / "recordings").glob("ltodo-*-ep1-*.mcap"))
     return path, status, decisions
 

@@ -10,9 +10,7 @@ import pytest
 
 from ltodo.experiments import inspection as I
 from ltodo_msgs import common_pb2, motion_pb2, policy_pb2
-from services import launcher
 from services.experiment import ExperimentError, InspectRunner, _truth, true_cables
-from services.runtime.bus import ZenohBus
 
 pytestmark = pytest.mark.slow
 
@@ -20,25 +18,9 @@ SEED = 500  # an A1 (multi2) scene of the tuning seeds (below 1000)
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory, executor_bin):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("LTODO_TIME_LIMIT", "7200")  # deterministic episode; a busy machine must not time it out
-    s = launcher.Stack(run_dir=tmp_path_factory.mktemp("stack"), port=launcher.free_port())
-    try:
-        s.start(timeout=120)
-        yield s
-    finally:
-        s.stop()
-        mp.undo()
-
-
-@pytest.fixture(scope="module")
-def runner(stack):
-    bus = ZenohBus.open("client", [stack.endpoint], [])
-    try:
-        yield InspectRunner(bus)
-    finally:
-        bus.close()
+def runner(stack_runner, tmp_path_factory):
+    with stack_runner(tmp_path_factory.mktemp("stack"), InspectRunner) as r:
+        yield r
 
 
 def test_the_stack_says_which_adapter_the_plugs_cable_reaches(runner):

@@ -8,9 +8,7 @@ import pytest
 
 from ltodo.experiments import untangling as U
 from ltodo_msgs import motion_pb2, policy_pb2
-from services import launcher
 from services.experiment import EpisodeRunner, ExperimentError
-from services.runtime.bus import ZenohBus
 
 pytestmark = pytest.mark.slow
 
@@ -19,27 +17,9 @@ SCENE = ("overhand", 1)
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory, executor_bin):
-    # The episode is deterministic (lockstep), only its wall time depends on the machine: the
-    # policy's wall-clock limit is lifted so a busy CI machine cannot turn it into a timeout.
-    mp = pytest.MonkeyPatch()
-    mp.setenv("LTODO_TIME_LIMIT", "7200")
-    s = launcher.Stack(run_dir=tmp_path_factory.mktemp("stack"), port=launcher.free_port())
-    try:
-        s.start(timeout=120)
-        yield s
-    finally:
-        s.stop()
-        mp.undo()
-
-
-@pytest.fixture(scope="module")
-def runner(stack):
-    bus = ZenohBus.open("client", [stack.endpoint], [])
-    try:
-        yield EpisodeRunner(bus)
-    finally:
-        bus.close()
+def runner(stack_runner, tmp_path_factory):
+    with stack_runner(tmp_path_factory.mktemp("stack"), EpisodeRunner) as r:
+        yield r
 
 
 def test_the_stack_untangles_a_loose_overhand_knot(runner):
