@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from ltodo.viz import report as R
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, topology_pb2
 from services.policy.ports import camera_from_proto, frame_from_proto
-from services.policy.replay import CAPTURE_KEY, DECISION_KEY, EPISODE_KEY, TIMING_DETAILS
+from services.policy.replay import TIMING_DETAILS, NoEpisode, find_episode
 
 TOPOLOGY_KEY = "ltodo/topology/analyze"
 
@@ -88,17 +88,14 @@ class EpisodeView:
 
 def episode_steps(recording, episode: int | None = None) -> EpisodeView:
     """Line up frames, topology answers and decisions of one episode (default: the last)."""
-    runs = [x for x in recording.exchanges(EPISODE_KEY) if x.reply is not None]
-    if not runs:
-        raise ViewError(f"{recording.path}: no policy episode was recorded")
-    run = runs[-1] if episode is None else next((x for x in runs if x.reply.episode_id == episode), None)
-    if run is None:
-        raise ViewError(f"{recording.path}: no episode {episode}")
-    eid = run.reply.episode_id
-    decisions = [m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid]
-    inside = lambda x: run.received_ns <= x.received_ns <= run.replied_ns  # noqa: E731
-    captures = [x for x in recording.exchanges(CAPTURE_KEY) if x.reply is not None and inside(x)]
-    topo = [x for x in recording.exchanges(TOPOLOGY_KEY) if x.reply is not None and inside(x)]
+    try:
+        run = find_episode(recording, episode)
+    except NoEpisode as exc:  # said as this module always has, without the replay's detail
+        what = f"no episode {episode}" if exc.recorded else "no policy episode was recorded"
+        raise ViewError(f"{recording.path}: {what}") from None
+    decisions = run.decisions
+    captures = run.captures()
+    topo = run.during(TOPOLOGY_KEY)
     by_stamp = {x.reply.frame.header.stamp_ns: x for x in captures}
     steps: list[ViewStep] = []
     before: list[policy_pb2.PolicyDecision] = []
@@ -122,7 +119,7 @@ def episode_steps(recording, episode: int | None = None) -> EpisodeView:
                 owner = s
         if owner is not None:
             owner.topology.append(x.reply)
-    return EpisodeView(run.request, run.reply, steps, before, recording.metadata)
+    return EpisodeView(run.exchange.request, run.exchange.reply, steps, before, recording.metadata)
 
 
 def draw_step(step: ViewStep) -> np.ndarray:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from google.protobuf.json_format import MessageToDict
 
@@ -32,6 +33,9 @@ from services.policy.ports import (
     frame_from_proto,
 )
 
+if TYPE_CHECKING:
+    from services.recorder.reader import RecordedExchange, Recording
+
 CAPTURE_KEY = "ltodo/sim/capture"
 EPISODE_KEY = "ltodo/policy/episode"
 DECISION_KEY = "ltodo/policy/decision"
@@ -43,8 +47,61 @@ class ReplayError(ValueError):
     """The recording cannot be replayed (no episode in it, no frames, ...)."""
 
 
+class NoEpisode(ReplayError):
+    """The recording holds no policy episode, or not the one asked for; ``recorded``: the ids of
+    the ones it holds (callers with messages of their own tell the two cases apart by it)."""
+
+    def __init__(self, message: str, recorded: list[int]) -> None:
+        super().__init__(message)
+        self.recorded = recorded
+
+
 class Divergence(RuntimeError):
     """The replayed policy asked for something the recording has no answer to."""
+
+
+@dataclass
+class RecordedRun:
+    """Where one episode sits in a recording: what replaying it and viewing it
+    (:mod:`services.episode_view`) both start from, found once by :func:`find_episode`."""
+
+    recording: Recording
+    exchange: RecordedExchange  # its ltodo/policy/episode query: request, final status, times
+    decisions: list[policy_pb2.PolicyDecision]  # published with its episode id, in order
+
+    def during(self, key: str) -> list[RecordedExchange]:
+        """The answered ``key`` queries asked while the episode ran, in recording order."""
+        run = self.exchange
+        return [
+            x
+            for x in self.recording.exchanges(key)
+            if x.reply is not None and run.received_ns <= x.received_ns <= run.replied_ns
+        ]
+
+    def captures(self) -> list[RecordedExchange]:
+        """Its frames: the camera captures answered while it ran (read from the file when asked)."""
+        return self.during(CAPTURE_KEY)
+
+
+def find_episode(recording: Recording, episode: int | None = None) -> RecordedRun:
+    """The episode ``episode`` (its id; default: the only or last one) of an open recording, with
+    its decisions; :class:`NoEpisode` when it holds none or not that one."""
+    runs = [x for x in recording.exchanges(EPISODE_KEY) if x.reply is not None]
+    if not runs:
+        raise NoEpisode(f"{recording.path}: no policy episode was recorded (no {EPISODE_KEY} exchange)", [])
+    if episode is None:
+        run = runs[-1]
+    else:
+        found = [x for x in runs if x.reply.episode_id == episode]
+        if not found:
+            ids = [x.reply.episode_id for x in runs]
+            raise NoEpisode(
+                f"{recording.path}: no episode {episode} (recorded: {', '.join(map(str, ids))})", ids
+            )
+        run = found[0]
+    eid = run.reply.episode_id
+    decisions = [m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid]
+    return RecordedRun(recording, run, decisions)
 
 
 @dataclass
@@ -72,36 +129,20 @@ class RecordedEpisode:
         return out
 
 
-def episode_from_recording(recording, episode: int | None = None) -> RecordedEpisode:
+def episode_from_recording(recording: Recording, episode: int | None = None) -> RecordedEpisode:
     """The episode ``episode`` (its id; default: the only or last one) of an open recording."""
-    runs = [x for x in recording.exchanges(EPISODE_KEY) if x.reply is not None]
-    if not runs:
-        raise ReplayError(f"{recording.path}: no policy episode was recorded (no {EPISODE_KEY} exchange)")
-    if episode is None:
-        run = runs[-1]
-    else:
-        found = [x for x in runs if x.reply.episode_id == episode]
-        if not found:
-            ids = ", ".join(str(x.reply.episode_id) for x in runs)
-            raise ReplayError(f"{recording.path}: no episode {episode} (recorded: {ids})")
-        run = found[0]
-    eid = run.reply.episode_id
-    decisions = [m.message for m in recording.messages(DECISION_KEY) if m.message.episode_id == eid]
+    run = find_episode(recording, episode)
+    eid = run.exchange.reply.episode_id
+    decisions = run.decisions
     if not decisions:
         raise ReplayError(f"{recording.path}: episode {eid} has no recorded decisions")
     stamps = {d.frame_stamp_ns for d in decisions if d.branch == "observe"}
-    frames = [
-        x.reply.frame
-        for x in recording.exchanges(CAPTURE_KEY)
-        if x.reply is not None
-        and run.received_ns <= x.received_ns <= run.replied_ns
-        and x.reply.frame.header.stamp_ns in stamps
-    ]
+    frames = [x.reply.frame for x in run.captures() if x.reply.frame.header.stamp_ns in stamps]
     if not frames:
         raise ReplayError(f"{recording.path}: episode {eid} has no recorded frames")
     meta = recording.metadata
     tracer = meta.get("episode", {}).get("tracer", "learned")
-    return RecordedEpisode(run.request, frames, decisions, tracer, meta)
+    return RecordedEpisode(run.exchange.request, frames, decisions, tracer, meta)
 
 
 class RecordedCamera:
