@@ -4,7 +4,8 @@ Issue 13: "Recording a full episode costs under 5 % of its wall time". Each pair
 seeded episode (``overhand`` seed 1 by default, the integration test's scene, lockstep, so both
 runs make the same decisions and motions) twice, each in a fresh local stack: once with the
 recorder and every query tap on (the default stack), once without the recorder and with taps off
-(``LTODO_TAP=0`` for every process, the executor too). The order alternates per pair (A B, B A,
+(``LTODO_TAP=0`` for every process, the executor too, which also turns off the batched copies of
+the control-rate streams). The order alternates per pair (A B, B A,
 ...) so that drift of a shared machine falls on both. The figure is the policy's episode query,
 from request to final status (``EpisodeRunner``'s wall time; stack start and scene loading are
 left out); the cost of a pair is ``with / without - 1``. Reported: each pair, the median cost and
@@ -165,17 +166,27 @@ def main(argv: list[str] | None = None) -> int:
         "--pairs", type=int, default=3, help="episode pairs (with, without), order alternating"
     )
     parser.add_argument("--max-actions", type=int, default=2, help="action budget of each episode")
+    parser.add_argument(
+        "--warmup",
+        type=int,
+        default=1,
+        help="untimed episodes first (with the recorder), so the first pair pays no cold start",
+    )
     parser.add_argument("--scenario", default=SCENE[0])
     parser.add_argument("--seed", type=int, default=SCENE[1])
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--json", action="store_true", help="print the raw runs as JSON")
     args = parser.parse_args(argv)
-    if args.pairs < 1 or args.max_actions < 1:
-        parser.error("--pairs and --max-actions must be >= 1")
+    if args.pairs < 1 or args.max_actions < 1 or args.warmup < 0:
+        parser.error("--pairs and --max-actions must be >= 1, --warmup >= 0")
     from tqdm import tqdm
 
     rows: list[dict] = []
-    with tqdm(total=2 * args.pairs, unit="episode") as bar:
+    with tqdm(total=args.warmup + 2 * args.pairs, unit="episode") as bar:
+        for _ in range(args.warmup):
+            bar.set_postfix(warmup=True)
+            run_episode(True, args.scenario, args.seed, args.max_actions, launcher.free_port())
+            bar.update()
         for pair in range(args.pairs):
             for recording in (True, False) if pair % 2 == 0 else (False, True):
                 bar.set_postfix(pair=pair + 1, recorder="on" if recording else "off")
@@ -192,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
             "recording",
             "### Recording cost: an episode with and without the recorder and its query taps\n\n"
             f"`{args.scenario}` seed {args.seed}, `--max-actions {args.max_actions}`, lockstep; "
-            f"{args.pairs} pairs, each run in a fresh local stack (router, executor-rs, every service), "
+            f"{args.warmup} untimed warm-up episode(s), then {args.pairs} pairs, each run in a fresh "
+            "local stack (router, executor-rs, every service), "
             "the order alternating per pair. With: the default stack (recorder on, every query tapped); "
             "without: no recorder and `LTODO_TAP=0` everywhere. Time: the policy's episode query, "
             "request to final status. Cost of a pair: with / without - 1. Messages, frames (captures), "

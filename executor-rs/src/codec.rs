@@ -114,6 +114,8 @@ message_table!(
     // recorder.proto
     RecordingStatus,
     QueryExchange,
+    MessageBatch,
+    BatchedMessage,
     // sim.proto
     ScenarioRequest,
     ScenarioReply,

@@ -15,6 +15,7 @@
 //! - [`validate`]: command checks, each mapped to an `ErrorCode`;
 //! - [`supervisor`]: the decision state machine (busy, e-stop latch, commanded state);
 //! - [`stream`]: the real-time setpoint loop, generic over its sink;
+//! - [`batch`]: batched copies of the setpoints for recorders (`ltodo/stream/...`);
 //! - [`rt`]: best-effort real-time setup of the loop thread (memory locking, `SCHED_FIFO`);
 //! - [`node`]: Zenoh session, declarations and threads;
 //! - [`config`]: the node's layered configuration;
@@ -22,6 +23,7 @@
 //!   subcommands.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod bench;
 pub mod cli;
 pub mod codec;

@@ -15,6 +15,7 @@
 //! | `ltodo/status/executor/<instance>` | queryable | `StatusRequest` -> `ServiceStatus` |
 //! | `ltodo/alive/executor/<instance>` | liveliness token | - |
 //! | `ltodo/tap/executor/<instance>` | publisher (unless `--tap false`) | `QueryExchange`: each answered command with its ack, after the ack left |
+//! | `ltodo/stream/executor/<instance>` | publisher (unless `--tap false`) | `MessageBatch`: the setpoints, batched every 50 ms while anybody subscribes ([`crate::batch`]) |
 //! | `ltodo/sim/clock` | subscriber, lockstep pace only | `SimClock`: what the simulator has taken |
 //!
 //! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
@@ -58,6 +59,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
+use crate::batch::{BatchSink, StreamBatcher};
 use crate::config::{NodeConfig, Pace};
 use crate::limits::scaled_robot_limits;
 use crate::msgs;
@@ -93,7 +95,7 @@ pub fn zenoh_config(config: &NodeConfig) -> anyhow::Result<zenoh::Config> {
     Ok(zc)
 }
 
-fn now_ns() -> u64 {
+pub(crate) fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
@@ -247,23 +249,69 @@ pub fn drain<T>(rx: &Receiver<T>, mut f: impl FnMut(T)) {
     }
 }
 
-/// Publishes what the streaming thread hands over, in order, until the streaming thread exits.
-fn publisher_thread(rx: Receiver<Outgoing>, outputs: Outputs) -> Outputs {
-    drain(&rx, |item| {
-        let (what, result) = match item {
-            Outgoing::Setpoint(p) => ("JointSetpoint", outputs.setpoint.put(p).wait()),
-            Outgoing::Gripper(g) => (
-                "GripperCommand",
-                outputs.gripper.put(g.encode_to_vec()).wait(),
-            ),
-            Outgoing::Result(b) => ("MotionResult", outputs.result.put(b).wait()),
-            Outgoing::State(b) => ("RobotState", outputs.state.put(b).wait()),
-        };
-        if let Err(e) = result {
-            tracing::warn!(error = %e, message = what, "could not publish");
+/// Publishes what the streaming thread hands over, in order, until the streaming thread exits;
+/// with a batcher, setpoints are also collected for `ltodo/stream/executor/<instance>`
+/// ([`crate::batch`]). Like [`drain`], it parks for at most [`DRAIN_IDLE`] when nothing is queued,
+/// so a batch goes out within that of its period.
+fn publisher_thread(
+    rx: Receiver<Outgoing>,
+    outputs: Outputs,
+    mut batcher: Option<StreamBatcher<ZenohBatchSink>>,
+) -> Outputs {
+    loop {
+        match rx.try_recv() {
+            Ok(item) => {
+                let (what, result) = match item {
+                    Outgoing::Setpoint(p) => {
+                        if let Some(b) = batcher.as_mut() {
+                            b.offer(registry::KEY_SETPOINT, &p.to_bytes(), now_ns());
+                        }
+                        ("JointSetpoint", outputs.setpoint.put(p).wait())
+                    }
+                    Outgoing::Gripper(g) => (
+                        "GripperCommand",
+                        outputs.gripper.put(g.encode_to_vec()).wait(),
+                    ),
+                    Outgoing::Result(b) => ("MotionResult", outputs.result.put(b).wait()),
+                    Outgoing::State(b) => ("RobotState", outputs.state.put(b).wait()),
+                };
+                if let Err(e) = result {
+                    tracing::warn!(error = %e, message = what, "could not publish");
+                }
+            }
+            Err(mpsc::TryRecvError::Empty) => std::thread::park_timeout(DRAIN_IDLE),
+            Err(mpsc::TryRecvError::Disconnected) => break,
         }
-    });
+        if let Some(b) = batcher.as_mut() {
+            b.tick(Instant::now());
+        }
+    }
+    if let Some(b) = batcher.as_mut() {
+        b.flush();
+    }
     outputs
+}
+
+/// The batcher's way out: a background-priority publisher on the stream key, congestion control
+/// `Drop` (a lost batch shows as a gap in the batch numbers).
+struct ZenohBatchSink {
+    publisher: Publisher<'static>,
+}
+
+impl BatchSink for ZenohBatchSink {
+    fn listening(&self) -> bool {
+        self.publisher
+            .matching_status()
+            .wait()
+            .map(|s| s.matching())
+            .unwrap_or(false)
+    }
+
+    fn send(&self, batch: Vec<u8>) {
+        if let Err(e) = self.publisher.put(batch).wait() {
+            tracing::debug!(error = %e, "stream batch publication failed");
+        }
+    }
 }
 
 /// How the streaming thread runs its loop (from the node's configuration).
@@ -602,6 +650,27 @@ pub fn run(
         )?,
     };
 
+    // Batched copies of the setpoints for recorders, with the taps (off with `--tap false`).
+    let batcher = if config.tap && registry.is_batched(registry::KEY_SETPOINT) {
+        let key = registry::resolve_key(registry::KEY_STREAM, service, instance);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(protobuf_encoding::<msgs::MessageBatch>())
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::Background)
+            .wait()
+            .map_err(|e| anyhow!("cannot declare publisher {key}: {e}"))?;
+        Some(StreamBatcher::new(
+            ZenohBatchSink { publisher },
+            service,
+            instance,
+            crate::batch::PERIOD,
+            Instant::now(),
+        ))
+    } else {
+        None
+    };
+
     // Lockstep: the simulator's clock, copied by a callback (it only decodes and stores).
     let lockstep = match config.pace {
         Pace::Realtime => None,
@@ -629,7 +698,7 @@ pub fn run(
     let (out_tx, out_rx) = mpsc::sync_channel::<Outgoing>(HANDOFF_CAPACITY);
     let publisher = std::thread::Builder::new()
         .name("publisher".into())
-        .spawn(move || publisher_thread(out_rx, outputs))
+        .spawn(move || publisher_thread(out_rx, outputs, batcher))
         .context("cannot start the publisher thread")?;
     let out_tx = Handoff::new(out_tx, publisher.thread().clone());
     let (job_tx, job_rx) = mpsc::channel::<Motion>();

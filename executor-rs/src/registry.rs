@@ -73,6 +73,10 @@ pub struct Entry {
     /// Human description.
     #[serde(default)]
     pub doc: Option<String>,
+    /// A control-rate publication: its producer also publishes it in batches on
+    /// [`KEY_STREAM`] (see [`crate::batch`]).
+    #[serde(default)]
+    pub batched: bool,
 }
 
 /// The whole registry file.
@@ -248,6 +252,8 @@ pub const KEY_STATUS: &str = "ltodo/status/{service}/{instance}";
 pub const KEY_ALIVE: &str = "ltodo/alive/{service}/{instance}";
 /// Key template of the query tap: every answered command, published after its reply for recorders.
 pub const KEY_TAP: &str = "ltodo/tap/{service}/{instance}";
+/// Key template of a process's batched publications (keys marked `batched`), for recorders.
+pub const KEY_STREAM: &str = "ltodo/stream/{service}/{instance}";
 /// Key of the simulator's clock, the flow control of the lockstep pace (subscribed to only then).
 pub const KEY_SIM_CLOCK: &str = "ltodo/sim/clock";
 
@@ -264,8 +270,20 @@ pub fn executor_declarations() -> Vec<Declaration> {
         Declaration::queryable::<msgs::StatusRequest, msgs::ServiceStatus>(KEY_STATUS),
         Declaration::liveliness(KEY_ALIVE),
         Declaration::publisher::<msgs::QueryExchange>(KEY_TAP),
+        Declaration::publisher::<msgs::MessageBatch>(KEY_STREAM),
         Declaration::subscriber::<msgs::SimClock>(KEY_SIM_CLOCK),
     ]
+}
+
+impl LoadedRegistry {
+    /// Whether the registry marks `key` batched (its producer also publishes it on
+    /// [`KEY_STREAM`]).
+    pub fn is_batched(&self, key: &str) -> bool {
+        self.registry
+            .entries
+            .iter()
+            .any(|e| e.key == key && e.batched)
+    }
 }
 
 /// Fills `{service}` and `{instance}` in a key template.

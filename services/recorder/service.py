@@ -1,6 +1,8 @@
 """Recorder: everything the system exchanges goes into MCAP files, one per episode.
 
-It subscribes to every published key of the registry and to the query taps
+It subscribes to every published key of the registry (raw: the bytes go into the file as they
+came), to the batched control-rate streams (``ltodo/stream/<service>/<instance>``, see
+:mod:`services.runtime.streams`; their messages are written on their own keys) and to the query taps
 (``ltodo/tap/<service>/<instance>``, where each process reports the queries it answered: camera
 frames, traces, topology answers, acks), and hands each message to a
 :class:`~services.recorder.writer.RecordingWriter`, which never blocks the bus (a bounded queue,
@@ -25,11 +27,13 @@ from services.runtime.config import RuntimeConfig, setting
 from services.runtime.node import Service, ServiceContext
 from services.runtime.node import main as run_main
 from services.runtime.registry import Declaration, Registry
+from services.runtime.streams import STREAM_KEY
 
 log = logging.getLogger(__name__)
 
 STATUS_KEY = "ltodo/recorder/status"
 TAP_SUBSCRIPTION = "ltodo/tap/*/*"
+STREAM_SUBSCRIPTION = "ltodo/stream/*/*"
 
 
 @dataclasses.dataclass
@@ -53,9 +57,19 @@ class RecorderConfig(RuntimeConfig):
 
 
 def recorded_keys(registry: Registry) -> list[str]:
-    """Every published key of the registry except the recorder's own status and the taps (whose
-    exchanges are recorded as requests and replies, not as tap messages)."""
-    return [e.key for e in registry.entries if e.kind == "publisher" and e.key not in (STATUS_KEY, TAP_KEY)]
+    """Every published key of the registry except the recorder's own status, the taps (whose
+    exchanges are recorded as requests and replies, not as tap messages) and the streams (whose
+    batches are recorded as the messages in them, on their own keys)."""
+    return [
+        e.key
+        for e in registry.entries
+        if e.kind == "publisher" and e.key not in (STATUS_KEY, TAP_KEY, STREAM_KEY)
+    ]
+
+
+def batched_keys(registry: Registry) -> set[str]:
+    """The recorded keys that come in batches (``ltodo/stream/...``), not one message at a time."""
+    return {e.key for e in registry.entries if e.batched}
 
 
 class ReportWriter:
@@ -100,6 +114,7 @@ class Recorder(Service):
     declarations = [
         Declaration(STATUS_KEY, "publisher"),
         Declaration(TAP_KEY, "subscriber"),
+        Declaration(STREAM_KEY, "subscriber"),
         *[Declaration(k, "subscriber") for k in recorded_keys(Registry.load())],
     ]
     capabilities = ["mcap"]
@@ -127,9 +142,18 @@ class Recorder(Service):
             raise ValueError(
                 f"skip names keys that are not recorded publications: {', '.join(sorted(unknown))}"
             )
+        self.writer.skip = frozenset(skip)
+        batched = batched_keys(ctx.registry)
         for key in recorded_keys(ctx.registry):
-            if key not in skip:  # bytes as they came: no decode, no worker, no re-encoding
+            if key not in skip and key not in batched:  # bytes as they came: no decode, no re-encoding
                 ctx.subscribe_raw(key, lambda data, k, received: self.writer.offer_encoded(k, data, received))
+        # control-rate streams (setpoints, clock, robot state) in batches: tens of messages a
+        # second instead of hundreds (services.runtime.streams)
+        ctx.subscribe_raw(
+            STREAM_KEY,
+            lambda data, k, received: self.writer.offer_batch(k, data, received),
+            concrete_key=STREAM_SUBSCRIPTION,
+        )
         ctx.subscribe(TAP_KEY, lambda msg, _k: self.writer.offer_exchange(msg), concrete_key=TAP_SUBSCRIPTION)
         status = ctx.publisher(STATUS_KEY)
         self._stop = threading.Event()

@@ -1,8 +1,12 @@
 """The recorder's writer: a bounded queue, one writer thread, one MCAP file per episode.
 
-Bus handlers only :meth:`RecordingWriter.offer_publication` / :meth:`~RecordingWriter.offer_exchange`,
-which never block: when the queue is full (``max_items`` messages or ``max_bytes`` of payload)
-the message is dropped and counted by key. Exchanges the recorder never received (dropped by a
+Bus handlers only :meth:`RecordingWriter.offer_encoded` (a publication's bytes),
+:meth:`~RecordingWriter.offer_batch` (a ``MessageBatch`` of control-rate publications, written as
+the messages in it, each on its own key at its publication time) and
+:meth:`~RecordingWriter.offer_exchange`, which never block: when the queue is full (``max_items``
+messages or ``max_bytes`` of payload) the message is dropped and counted by key. Batches lost on
+the way show as gaps in their numbers and count one each under their stream key, with the
+messages their producer could not batch. Exchanges the recorder never received (dropped by a
 tap's queue or by Zenoh's congestion control) show as gaps in each process's exchange numbers and
 are counted under that process's tap key. The counts go into ``RecordingStatus``, the final log
 line and each file's ``ltodo.recording`` metadata at close.
@@ -21,7 +25,7 @@ import collections
 import logging
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -46,7 +50,7 @@ RECENT_IMAGES = 8
 
 @dataclass(slots=True)
 class _Item:
-    kind: str  # "pub": an encoded publication (bytes); "tap": a decoded QueryExchange
+    kind: str  # "pub": an encoded publication; "batch": an encoded MessageBatch; "tap": a QueryExchange
     key: str
     data: bytes | recorder_pb2.QueryExchange
     log_time: int
@@ -119,6 +123,7 @@ class RecordingWriter:
         max_bytes: int = 256 * 1024 * 1024,
         clock: Callable[[], int] = time.time_ns,
         types: Mapping[str, type[Message]] | None = None,
+        skip: Iterable[str] = (),
     ) -> None:
         if compression not in mcap_file.COMPRESSIONS:
             raise ValueError(
@@ -129,6 +134,8 @@ class RecordingWriter:
         self._queue = _BoundedQueue(max_items, max_bytes)
         #: the message type of each published key (the registry's); offered messages add theirs
         self.types: dict[str, type[Message]] = dict(types or {})
+        #: keys whose messages in batches are left out (the recorder's ``skip`` setting)
+        self.skip = frozenset(skip)
         self._lock = threading.Lock()
         self.dropped: collections.Counter[str] = collections.Counter()  # since start
         self._file_dropped: collections.Counter[str] = collections.Counter()  # in the open file
@@ -177,6 +184,16 @@ class RecordingWriter:
         if self._queue.offer(item, force=key == POLICY_STATUS_KEY):
             return True
         self._drop(key)
+        return False
+
+    def offer_batch(self, stream_key: str, data: bytes, log_time: int | None = None) -> bool:
+        """Queue one encoded ``MessageBatch`` from ``stream_key`` (``ltodo/stream/<service>/<instance>``);
+        its messages go into the file on their own keys, at their publication times. False (and
+        counted under ``stream_key``) when it had to be dropped."""
+        item = _Item("batch", stream_key, data, log_time or self.clock(), len(data))
+        if self._queue.offer(item):
+            return True
+        self._drop(stream_key)
         return False
 
     def offer_exchange(self, exchange: recorder_pb2.QueryExchange, log_time: int | None = None) -> bool:
@@ -235,6 +252,8 @@ class RecordingWriter:
                 try:
                     if item.kind == "pub":
                         self._write_publication(item)
+                    elif item.kind == "batch":
+                        self._write_batch(item)
                     else:
                         self._write_exchange(item)
                 except Exception:  # one bad message must not end the recording
@@ -339,6 +358,28 @@ class RecordingWriter:
         f = self._file
         channel = f.channel(item.key, msg_type, mcap_file.KIND_PUBLICATION)
         f.write(channel, data, item.log_time, _stamp_of(msg_type, data, item.log_time))
+
+    def _write_batch(self, item: _Item) -> None:
+        batch = recorder_pb2.MessageBatch.FromString(item.data)  # type: ignore[arg-type]
+        source = ("stream", item.key)
+        last = self._last_seq.get(source)
+        self._last_seq[source] = batch.header.seq
+        lost = batch.dropped + (
+            batch.header.seq - last - 1 if last is not None and batch.header.seq > last + 1 else 0
+        )
+        if lost:  # messages the producer could not batch, and whole batches that never came
+            self._drop(item.key, lost)
+        f = self._file
+        for m in batch.messages:
+            if m.key in self.skip:
+                continue
+            msg_type = self.types.get(m.key)
+            if msg_type is None:
+                self._drop(m.key)
+                continue
+            log_time = m.published_ns or item.log_time
+            channel = f.channel(m.key, msg_type, mcap_file.KIND_PUBLICATION)
+            f.write(channel, m.payload, log_time, _stamp_of(msg_type, m.payload, log_time))
 
     def _write_exchange(self, item: _Item) -> None:
         exchange: recorder_pb2.QueryExchange = item.data  # type: ignore[assignment]

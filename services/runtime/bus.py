@@ -38,6 +38,7 @@ from typing import Any
 from google.protobuf.message import DecodeError, Message
 
 from services.runtime.keyexpr import intersects
+from services.runtime.streams import STREAM_KEY, StreamBatcher
 
 log = logging.getLogger(__name__)
 
@@ -190,8 +191,9 @@ class Bus(ABC):
     """Typed bus operations. Declarations live until :meth:`close`."""
 
     @abstractmethod
-    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
-        """Declare a publisher."""
+    def publisher(self, key: str, msg_type: type[Message], batch: StreamBatcher | None = None) -> Publisher:
+        """Declare a publisher; with ``batch``, every message put also goes to that batcher (a key
+        the registry marks batched, :mod:`services.runtime.streams`)."""
 
     @abstractmethod
     def subscribe(self, key: str, msg_type: type[Message], callback: Callback) -> None:
@@ -226,6 +228,11 @@ class Bus(ABC):
     @abstractmethod
     def tap(self, service: str, instance: str) -> Tap:
         """A tap publishing on ``ltodo/tap/<service>/<instance>``, closed with the bus."""
+
+    @abstractmethod
+    def stream_batcher(self, service: str, instance: str) -> StreamBatcher:
+        """A batcher publishing on ``ltodo/stream/<service>/<instance>``, flushed and closed with
+        the bus."""
 
     @abstractmethod
     def query(
@@ -332,6 +339,7 @@ class ZenohBus(Bus):
         self._handlers: list[Any] = []  # subscribers and queryables, undeclared first on quiesce
         self._workers: list[_Worker] = []
         self._taps: list[Tap] = []
+        self._batchers: list[StreamBatcher] = []
         self._quiesced = False
         self._closed = False
         self._lock = threading.Lock()
@@ -343,13 +351,16 @@ class ZenohBus(Bus):
 
         return cls(zenoh.open(zenoh_config(mode, connect, listen)))
 
-    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
+    def publisher(self, key: str, msg_type: type[Message], batch: StreamBatcher | None = None) -> Publisher:
         pub = self.session.declare_publisher(key, encoding=encoding_of(msg_type))
         self._declared.append(pub)
 
         class _Pub(Publisher):
             def put(self, msg: Message) -> None:
-                pub.put(msg.SerializeToString())
+                data = msg.SerializeToString()
+                pub.put(data)
+                if batch is not None:
+                    batch.offer(key, data)
 
         return _Pub()
 
@@ -484,6 +495,26 @@ class ZenohBus(Bus):
         self._taps.append(tap)
         return tap
 
+    def stream_batcher(self, service: str, instance: str) -> StreamBatcher:
+        from ltodo_msgs import recorder_pb2
+
+        zenoh = self._zenoh
+        key = STREAM_KEY.format(service=service, instance=instance)
+        pub = self.session.declare_publisher(
+            key,
+            encoding=encoding_of(recorder_pb2.MessageBatch),
+            congestion_control=zenoh.CongestionControl.BLOCK,  # blocks the batcher's thread only
+            priority=zenoh.Priority.BACKGROUND,
+        )
+        self._declared.append(pub)
+
+        def listening() -> bool:
+            return bool(pub.matching_status.matching)
+
+        batcher = StreamBatcher(service, instance, pub.put, listening, threaded=True)
+        self._batchers.append(batcher)
+        return batcher
+
     def liveliness_token(self, key: str) -> None:
         self._declared.append(self.session.liveliness().declare_token(key))
 
@@ -518,6 +549,8 @@ class ZenohBus(Bus):
                 log.warning("shutting down: the handler on %s is still running", worker.name)
         for tap in self._taps:  # the handlers are done: what they tapped goes out, briefly
             tap.close(timeout=max(0.1, min(2.0, deadline - time.monotonic())))
+        for batcher in self._batchers:  # and what they published in batches
+            batcher.close(timeout=max(0.1, min(2.0, deadline - time.monotonic())))
 
     def close(self) -> None:
         self.quiesce()
@@ -546,14 +579,17 @@ class FakeBus(Bus):
         if self.closed:
             raise BusError("bus is closed")
 
-    def publisher(self, key: str, msg_type: type[Message]) -> Publisher:
+    def publisher(self, key: str, msg_type: type[Message], batch: StreamBatcher | None = None) -> Publisher:
         bus = self
 
         class _Pub(Publisher):
             def put(self, msg: Message) -> None:
                 if not isinstance(msg, msg_type):
                     raise TypeError(f"{key} carries {msg_type.__name__}, not {type(msg).__name__}")
-                bus.deliver(key, msg.SerializeToString())
+                data = msg.SerializeToString()
+                bus.deliver(key, data)
+                if batch is not None:
+                    batch.offer(key, data)
 
         return _Pub()
 
@@ -643,6 +679,19 @@ class FakeBus(Bus):
     def tap(self, service: str, instance: str) -> Tap:
         key = TAP_KEY.format(service=service, instance=instance)
         return Tap(service, instance, lambda data: self.deliver(key, data))
+
+    def stream_batcher(self, service: str, instance: str) -> StreamBatcher:
+        """Unthreaded: each offered message goes out at once, in a batch of its own, while a
+        subscriber (typed or raw) matches the stream key."""
+        key = STREAM_KEY.format(service=service, instance=instance)
+
+        def listening() -> bool:
+            return any(intersects(p, key) for p, _t, _c in self.subscribers) or any(
+                intersects(p, key) for p, _c in self.raw_subscribers
+            )
+
+        put = lambda data: self.deliver(key, data)  # noqa: E731
+        return StreamBatcher(service, instance, put, listening, threaded=False)
 
     def liveliness_token(self, key: str) -> None:
         self._check_open()

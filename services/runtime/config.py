@@ -51,7 +51,8 @@ class RuntimeConfig:
     tap: bool = setting(
         True,
         "publish every answered query on ltodo/tap/<service>/<instance> for recorders "
-        "(after the reply, dropped under congestion; false: off)",
+        "(after the reply, dropped under congestion), and batched copies of control-rate publications "
+        "on ltodo/stream/<service>/<instance> (false: both off)",
     )
     log_level: str = setting("info", "debug, info, warning or error")
     log_format: str = setting("json", "json (one object per line) or text")

@@ -26,6 +26,7 @@ from services.runtime.bus import TAP_KEY, Bus, Publisher, QueryHandler, RawCallb
 from services.runtime.config import ConfigError, RuntimeConfig, load_config
 from services.runtime.logs import setup_logging
 from services.runtime.registry import Declaration, Registry, RegistryError
+from services.runtime.streams import STREAM_KEY, StreamBatcher
 
 VERSION = "0.1.0"
 STATUS_KEY = "ltodo/status/{service}/{instance}"
@@ -45,6 +46,7 @@ BASE_DECLARATIONS = [
         reply="ltodo_msgs.ServiceStatus",
     ),
     Declaration(TAP_KEY, "publisher", message="ltodo_msgs.QueryExchange"),
+    Declaration(STREAM_KEY, "publisher", message="ltodo_msgs.MessageBatch"),
 ]
 
 
@@ -74,6 +76,9 @@ class ServiceContext:
         self.tap: Tap | None = None
         if cfg.tap and service.tap_queries:
             self.tap = bus.tap(service.name, instance)
+        #: Batched copies of its publications on keys the registry marks batched (None: off, with
+        #: the taps; made when the service first declares such a publisher).
+        self.streams: StreamBatcher | None = None
 
     def _declaration(self, key: str, kinds: set[str]) -> Declaration:
         for decl in self._declared.get(key, []):
@@ -84,7 +89,13 @@ class ServiceContext:
     def publisher(self, key: str) -> Publisher:
         """A publisher on a declared key, typed by the registry."""
         self._declaration(key, {"publisher"})
-        return self.bus.publisher(key, message_class(self.registry.entry(key).message))
+        entry = self.registry.entry(key)
+        batch = None
+        if entry.batched and self.cfg.tap and self.service.tap_queries:
+            if self.streams is None:
+                self.streams = self.bus.stream_batcher(self.service.name, self.instance)
+            batch = self.streams
+        return self.bus.publisher(key, message_class(entry.message), batch=batch)
 
     def subscribe(self, key: str, callback, concrete_key: str | None = None) -> None:
         """Subscribe to a declared key, typed by the registry (``concrete_key``: the expression

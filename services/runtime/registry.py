@@ -51,6 +51,9 @@ class Entry:
     request: str = ""
     reply: str = ""
     doc: str = ""
+    #: a control-rate publication (one message per control period): its producer also publishes
+    #: it in batches on ltodo/stream/{service}/{instance} (services.runtime.streams)
+    batched: bool = False
 
     def expand(self, service: str, instance: str) -> str:
         """The concrete key for one process (fills ``{service}`` and ``{instance}``)."""
@@ -86,6 +89,8 @@ class Registry:
                 raise RegistryError(f"registry {path}: entry {i}: {exc}") from None
             if entry.kind not in PRODUCER_KINDS:
                 raise RegistryError(f"registry {path}: {entry.key}: unknown kind {entry.kind!r}")
+            if entry.batched is not False and (entry.batched is not True or entry.kind != "publisher"):
+                raise RegistryError(f"registry {path}: {entry.key}: batched is for publishers, true or false")
             for type_name in (entry.message, entry.request, entry.reply):
                 if type_name and type_name not in MESSAGES:
                     raise RegistryError(f"registry {path}: {entry.key}: unknown message type {type_name!r}")

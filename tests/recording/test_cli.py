@@ -152,7 +152,9 @@ def test_record_records_a_live_system_until_the_duration(router, tmp_path, echo_
     stop = threading.Event()
 
     def traffic() -> None:
-        clock = client.publisher("ltodo/sim/clock", sim_pb2.SimClock)
+        # the clock is a batched key (registry): its producer publishes it in batches too, and
+        # the recorder records it from those
+        clock = client.publisher("ltodo/sim/clock", sim_pb2.SimClock, batch=client.stream_batcher("sim", "t"))
         i = 0
         while not stop.wait(0.1):
             i += 1

@@ -112,9 +112,11 @@ def run_episode(bus: FakeBus, episode_id: int, seed: int) -> None:
     )
     (cap,) = bus.query("ltodo/sim/capture", camera_pb2.CaptureRequest(), camera_pb2.CaptureReply)
     bus.query("ltodo/perception/trace", trace_pb2.TraceRequest(image=cap.frame.rgb), trace_pb2.TraceReply)
-    bus.publisher("ltodo/executor/setpoint", motion_pb2.JointSetpoint).put(
-        motion_pb2.JointSetpoint(command_id=episode_id, index=3)
+    # a batched key (registry): recorded from its producer's batches on ltodo/stream/...
+    setpoints = bus.publisher(
+        "ltodo/executor/setpoint", motion_pb2.JointSetpoint, batch=bus.stream_batcher("executor", "ex-1")
     )
+    setpoints.put(motion_pb2.JointSetpoint(command_id=episode_id, index=3))
     bus.publisher("ltodo/policy/decision", policy_pb2.PolicyDecision).put(
         policy_pb2.PolicyDecision(episode_id=episode_id, branch="done")
     )
@@ -123,9 +125,8 @@ def run_episode(bus: FakeBus, episode_id: int, seed: int) -> None:
 
 def test_one_file_per_episode_with_metadata_and_everything_exchanged(system, tmp_path):
     bus, rec = system
-    bus.publisher("ltodo/sim/clock", sim_pb2.SimClock).put(
-        sim_pb2.SimClock(setpoints_taken=5)
-    )  # before any episode
+    clock = bus.publisher("ltodo/sim/clock", sim_pb2.SimClock, batch=bus.stream_batcher("simulator", "s"))
+    clock.put(sim_pb2.SimClock(setpoints_taken=5))  # before any episode
     run_episode(bus, 1, seed=7)
     run_episode(bus, 2, seed=8)
     files = rec.writer.close()
@@ -257,10 +258,10 @@ def test_publications_are_kept_byte_for_byte_with_their_header_stamps(system):
     run_episode(bus, 1, seed=3)  # a file of its own for what follows
     state = motion_pb2.RobotState(header=common_pb2.Header(stamp_ns=123_456_789), active_command_id=7)
     unknown_field = b"\xf8\x3e\x05"  # field 999, varint 5: no message of ours has it
-    bus.deliver("ltodo/sim/robot_state", state.SerializeToString() + unknown_field)
+    bus.deliver("ltodo/executor/state", state.SerializeToString() + unknown_field)
     rec.writer.close()
     with open(rec.writer.files[-1], "rb") as f:
-        (message,) = [m for _s, c, m in make_reader(f).iter_messages(topics=["ltodo/sim/robot_state"]) if c]
+        (message,) = [m for _s, c, m in make_reader(f).iter_messages(topics=["ltodo/executor/state"]) if c]
     assert message.data == state.SerializeToString() + unknown_field
     assert message.publish_time == 123_456_789 and message.log_time != message.publish_time
 
