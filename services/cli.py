@@ -13,7 +13,7 @@ ltodo inspect FILE.mcap  keys, counts, first/last times, metadata and dropped me
 ltodo viz FILE.mcap [--frame N]   a recorded frame drawn with traces, crossings, knots and grasps
 ltodo report FILE.mcap   the episode's HTML report (frames, decisions, timings)
 ltodo rerun FILE.mcap... today's perception, topology and policy on a recording; diff the decisions
-ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots|recording
+ltodo bench NAME         roundtrip|sim|tracing|crossings|endpoints|executor|pace|knots|recording|scaling
                          -> BENCHMARKS.md
 ltodo sim dataset|view|tiers   simulator datasets and pictures (`ltodo sim dataset -h`)
 ltodo topology FILE.json|- [--json]   crossings, cancellation, knots, exact knot type (- reads stdin)
@@ -340,6 +340,7 @@ BENCHMARKS = {
     "pace": "benchmarks.pace",
     "knots": "benchmarks.knots",
     "recording": "benchmarks.recording",
+    "scaling": "benchmarks.scaling",
 }
 
 

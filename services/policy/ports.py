@@ -23,6 +23,7 @@ from ltodo.policy.camera_model import PinholeCamera
 from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, GraspPixel, MotionOutcome, Traced
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, topology_pb2, trace_pb2
 from services.executor_client import ExecutorClient
+from services.runtime.balance import balanced
 from services.runtime.bus import Bus, BusError
 from services.simulator.client import step_after
 
@@ -119,15 +120,15 @@ class BusPerception:
         if tracer not in kinds:
             raise ValueError(f"tracer must be learned or analytic, got {tracer!r}")
         self.bus, self.kind, self.timeout = bus, kinds[tracer], timeout
+        # one perception replica per request, the least busy (services.runtime.balance)
+        self.querier = balanced(bus, "ltodo/perception/trace", "perception")
 
     def trace(self, frame: Frame, starts: np.ndarray | None = None) -> Traced:
         req = trace_pb2.TraceRequest(image=image_to_proto(frame.rgb), tracer=self.kind)
         if starts is not None:
             req.start_pixels.extend(_v2(s) for s in np.asarray(starts, float).reshape(-1, 2))
         try:
-            (reply,) = self.bus.query(
-                "ltodo/perception/trace", req, trace_pb2.TraceReply, timeout=self.timeout
-            )
+            reply = self.querier.query(req, trace_pb2.TraceReply, timeout=self.timeout)
         except BusError as exc:
             raise PortError(f"trace: {exc}") from exc
         traces = [
@@ -148,15 +149,15 @@ class BusTopology:
 
     def __init__(self, bus: Bus, timeout: float = 30.0) -> None:
         self.bus, self.timeout = bus, timeout
+        # one topology replica per request, the least busy (services.runtime.balance)
+        self.querier = balanced(bus, "ltodo/topology/analyze", "topology")
 
     def analyze(self, frame: Frame, traces: list[CableTrace]) -> CableTopology:
         req = topology_pb2.TopologyRequest(
             traces=[trace_to_proto(t, i) for i, t in enumerate(traces)], image=image_to_proto(frame.rgb)
         )
         try:
-            (reply,) = self.bus.query(
-                "ltodo/topology/analyze", req, topology_pb2.TopologyReply, timeout=self.timeout
-            )
+            reply = self.querier.query(req, topology_pb2.TopologyReply, timeout=self.timeout)
         except BusError as exc:
             raise ValueError(str(exc)) from exc
         kinds = {topology_pb2.GRASP_KIND_CAGE: "cage", topology_pb2.GRASP_KIND_PINCH: "pinch"}

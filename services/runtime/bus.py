@@ -55,6 +55,11 @@ class BusError(RuntimeError):
     """A query got no usable reply (timeout, error reply, undecodable reply)."""
 
 
+class NoReply(BusError):
+    """Nobody answered a query (no queryable, or none within the timeout); an error reply is an
+    answer and raises plain :class:`BusError`."""
+
+
 class MalformedMessage(ValueError):
     """A payload did not decode as the expected message type."""
 
@@ -218,12 +223,14 @@ class Bus(ABC):
         reply_type: type[Message],
         handler: QueryHandler,
         tap: Tap | None = None,
+        tap_key: str | None = None,
     ) -> None:
         """Answer queries on ``key`` with ``handler(request)``.
 
         An undecodable request gets an error reply naming the expected type; the handler is not
         called. An exception in the handler becomes an error reply too. With a ``tap``, every
-        answered query (error replies included) is reported to it after the reply left."""
+        answered query (error replies included) is reported to it after the reply left, under
+        ``tap_key`` (default ``key``; a replica's own key reports as the key it replicates)."""
 
     @abstractmethod
     def tap(self, service: str, instance: str) -> Tap:
@@ -404,10 +411,12 @@ class ZenohBus(Bus):
         reply_type: type[Message],
         handler: QueryHandler,
         tap: Tap | None = None,
+        tap_key: str | None = None,
     ) -> None:
         encoding = encoding_of(reply_type)
         worker = self._new_worker(key)
         req_name, reply_name = req_type.DESCRIPTOR.full_name, reply_type.DESCRIPTOR.full_name
+        tapped = tap_key or key
 
         def on_query(query: Any) -> None:
             received_ns = time.time_ns()
@@ -435,7 +444,7 @@ class ZenohBus(Bus):
                     query.drop()  # finalise now: Python finalisers are not prompt
                     if tap is not None:  # after the reply left: the querier never waits for it
                         tap.record(
-                            key, req_name, payload, reply_name, data, error, received_ns, time.time_ns()
+                            tapped, req_name, payload, reply_name, data, error, received_ns, time.time_ns()
                         )
 
             worker.submit(job)
@@ -469,7 +478,7 @@ class ZenohBus(Bus):
             if not all_replies:
                 break
         if not replies:
-            raise BusError(f"no reply on {key} within {timeout} s")
+            raise NoReply(f"no reply on {key} within {timeout} s")
         return replies
 
     def tap(self, service: str, instance: str) -> Tap:
@@ -624,9 +633,11 @@ class FakeBus(Bus):
         reply_type: type[Message],
         handler: QueryHandler,
         tap: Tap | None = None,
+        tap_key: str | None = None,
     ) -> None:
         self._check_open()
         req_name, reply_name = req_type.DESCRIPTOR.full_name, reply_type.DESCRIPTOR.full_name
+        tapped = tap_key or key
 
         def answer(payload: bytes) -> bytes:
             request = decode(req_type, payload)
@@ -642,10 +653,10 @@ class FakeBus(Bus):
             except Exception as exc:
                 if tap is not None:
                     error = str(exc) if isinstance(exc, MalformedMessage) else f"{type(exc).__name__}: {exc}"
-                    tap.record(key, req_name, payload, reply_name, b"", error, received_ns, time.time_ns())
+                    tap.record(tapped, req_name, payload, reply_name, b"", error, received_ns, time.time_ns())
                 raise
             if tap is not None:
-                tap.record(key, req_name, payload, reply_name, data, "", received_ns, time.time_ns())
+                tap.record(tapped, req_name, payload, reply_name, data, "", received_ns, time.time_ns())
             return data
 
         self.queryables.append((key, req_type, raw))  # type: ignore[arg-type]
@@ -673,7 +684,7 @@ class FakeBus(Bus):
         payload = request.SerializeToString() if request is not None else b""
         replies = [decode(reply_type, b) for b in self.query_raw(key, payload)]
         if not replies:
-            raise BusError(f"no reply on {key}")
+            raise NoReply(f"no reply on {key}")
         return replies if all_replies else replies[:1]
 
     def tap(self, service: str, instance: str) -> Tap:

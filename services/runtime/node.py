@@ -22,6 +22,7 @@ from typing import ClassVar
 from google.protobuf.message import Message
 
 from ltodo_msgs import common_pb2, health_pb2, message_class
+from services.runtime.balance import replica_key
 from services.runtime.bus import TAP_KEY, Bus, Publisher, QueryHandler, RawCallback, Tap, ZenohBus
 from services.runtime.config import ConfigError, RuntimeConfig, load_config
 from services.runtime.logs import setup_logging
@@ -113,16 +114,22 @@ class ServiceContext:
         self, key: str, handler: QueryHandler, concrete_key: str | None = None, tap: bool = True
     ) -> None:
         """Serve a declared queryable key; its answers are tapped unless tapping is off (the
-        service's config, or ``tap=False``: health queries, which are no part of an episode)."""
+        service's config, or ``tap=False``: health queries, which are no part of an episode). A key
+        the registry marks scalable is also served on ``<key>/<instance>``, where balanced
+        queriers send their queries (:mod:`services.runtime.balance`)."""
         self._declaration(key, {"queryable"})
         entry = self.registry.entry(key)
-        self.bus.queryable(
-            concrete_key or key,
-            message_class(entry.request),
-            message_class(entry.reply),
-            handler,
-            tap=self.tap if tap else None,
-        )
+        concrete = concrete_key or key
+        keys = [concrete, replica_key(concrete, self.instance)] if entry.scalable else [concrete]
+        for k in keys:
+            self.bus.queryable(
+                k,
+                message_class(entry.request),
+                message_class(entry.reply),
+                handler,
+                tap=self.tap if tap else None,
+                tap_key=concrete,
+            )
 
     def query(self, key: str, request: Message, timeout: float = 5.0) -> Message:
         """Query a declared key and return the first reply."""

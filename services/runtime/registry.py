@@ -54,6 +54,9 @@ class Entry:
     #: a control-rate publication (one message per control period): its producer also publishes
     #: it in batches on ltodo/stream/{service}/{instance} (services.runtime.streams)
     batched: bool = False
+    #: a queryable its service may run in replicas: each replica also answers on
+    #: ``<key>/<instance>``, and queriers send each query to one of them (services.runtime.balance)
+    scalable: bool = False
 
     def expand(self, service: str, instance: str) -> str:
         """The concrete key for one process (fills ``{service}`` and ``{instance}``)."""
@@ -91,6 +94,10 @@ class Registry:
                 raise RegistryError(f"registry {path}: {entry.key}: unknown kind {entry.kind!r}")
             if entry.batched is not False and (entry.batched is not True or entry.kind != "publisher"):
                 raise RegistryError(f"registry {path}: {entry.key}: batched is for publishers, true or false")
+            if entry.scalable is not False and (entry.scalable is not True or entry.kind != "queryable"):
+                raise RegistryError(
+                    f"registry {path}: {entry.key}: scalable is for queryables, true or false"
+                )
             for type_name in (entry.message, entry.request, entry.reply):
                 if type_name and type_name not in MESSAGES:
                     raise RegistryError(f"registry {path}: {entry.key}: unknown message type {type_name!r}")

@@ -57,7 +57,7 @@ class _ShiftedPerception:
 
     def query(self, key, request, reply_type, timeout=5.0, all_replies=False):
         replies = self.bus.query(key, request, reply_type, timeout, all_replies)
-        if key == "ltodo/perception/trace":
+        if key.startswith("ltodo/perception/trace"):  # the key or one replica's
             for reply in replies:
                 for t in reply.traces:
                     for p in t.points:
@@ -78,7 +78,7 @@ class _NoKnotTopology(_ShiftedPerception):
 
     def query(self, key, request, reply_type, timeout=5.0, all_replies=False):
         replies = self.bus.query(key, request, reply_type, timeout, all_replies)
-        if key == "ltodo/topology/analyze":
+        if key.startswith("ltodo/topology/analyze"):
             for reply in replies:
                 reply.knotted = False
                 reply.knot_type = "0_1"

@@ -1,0 +1,173 @@
+"""Replicas share the queries of a scalable key: each query is answered by exactly one replica
+(services.runtime.balance), on fakes and over a real router."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from ltodo_msgs import common_pb2
+from services.runtime.balance import BalancedQuerier, balanced, replica_key
+from services.runtime.bus import BusError, NoReply, ZenohBus
+from services.runtime.config import RuntimeConfig
+from services.runtime.node import Service, ServiceContext, start
+from services.runtime.registry import DEFAULT_REGISTRY, Declaration, Registry
+
+KEY = "test/work"
+
+
+class _Replicas:
+    """Fake bus side: replicas by name, each answering on its replica key, counting its work."""
+
+    def __init__(self, names: list[str]) -> None:
+        self.alive = {n: True for n in names}
+        self.work: dict[str, int] = dict.fromkeys(names, 0)
+        self.fail_with: dict[str, type[Exception]] = {}
+        self.hold = threading.Event()
+        self.hold.set()
+        self.plain = 0
+
+    def tokens(self) -> list[str]:
+        return [f"ltodo/alive/worker/{n}" for n, up in self.alive.items() if up]
+
+    def query(self, key, request, reply_type, timeout=5.0):
+        if key == KEY:
+            self.plain += 1
+            return [common_pb2.KeyValue(key="plain")]
+        name = key.rsplit("/", 1)[-1]
+        if name in self.fail_with:
+            raise self.fail_with[name](f"{name} failed")
+        self.work[name] += 1
+        self.hold.wait(5)
+        return [common_pb2.KeyValue(key=name)]
+
+    def querier(self, refresh: float = 60.0) -> BalancedQuerier:
+        return BalancedQuerier(KEY, self.query, self.tokens, NoReply, refresh=refresh)
+
+
+def test_sequential_queries_take_turns():
+    r = _Replicas(["w-1", "w-2", "w-3"])
+    q = r.querier()
+    answers = [q.query(None, common_pb2.KeyValue).key for _ in range(12)]
+    assert r.work == {"w-1": 4, "w-2": 4, "w-3": 4}
+    assert sorted(answers) == sorted(["w-1", "w-2", "w-3"] * 4) and q.answered == r.work
+
+
+def test_concurrent_queries_go_to_the_least_busy_replica():
+    r = _Replicas(["w-1", "w-2"])
+    r.hold.clear()  # every query holds its replica until released
+    q = r.querier()
+    with ThreadPoolExecutor(2) as pool:
+        futures = [pool.submit(q.query, None, common_pb2.KeyValue) for _ in range(2)]
+        deadline = time.monotonic() + 5
+        while sum(r.work.values()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert r.work == {"w-1": 1, "w-2": 1}, "two at once: one each, not both on one"
+        r.hold.set()
+        assert sorted(f.result().key for f in futures) == ["w-1", "w-2"]
+
+
+def test_a_replica_that_does_not_answer_is_skipped_and_the_query_answered_once_elsewhere():
+    r = _Replicas(["w-1", "w-2"])
+    r.fail_with["w-1"] = NoReply  # died: its queryable is gone
+    q = r.querier()
+    replies = [q.query(None, common_pb2.KeyValue).key for _ in range(4)]
+    assert replies == ["w-2"] * 4 and r.work == {"w-1": 0, "w-2": 4}
+    assert q.retried == 1, "tried once, then left out"
+    r.alive["w-1"] = False  # its token goes too
+    assert [q.query(None, common_pb2.KeyValue).key for _ in range(3)] == ["w-2"] * 3
+    assert q.retried == 1 and q.instances(fresh=True) == ["w-2"]
+
+
+def test_an_error_reply_is_an_answer_and_is_not_retried():
+    r = _Replicas(["w-1", "w-2"])
+    r.fail_with = {"w-1": BusError, "w-2": BusError}
+    with pytest.raises(BusError, match="failed") as info:
+        r.querier().query(None, common_pb2.KeyValue)
+    assert not isinstance(info.value, NoReply)
+    assert sum(r.work.values()) == 0
+
+
+def test_no_replica_answering_at_all_says_which_were_tried():
+    r = _Replicas(["w-1", "w-2"])
+    r.fail_with = {"w-1": NoReply, "w-2": NoReply}
+    with pytest.raises(NoReply, match="tried w-1, w-2"):
+        r.querier().query(None, common_pb2.KeyValue)
+
+
+def test_without_replica_tokens_the_key_itself_is_queried():
+    r = _Replicas([])
+    assert r.querier().query(None, common_pb2.KeyValue).key == "plain" and r.plain == 1
+
+
+class Worker(Service):
+    """Answers ``test/work`` with its instance name, counting what it did."""
+
+    name = "worker"
+    declarations = [Declaration(KEY, "queryable")]
+
+    def run(self, ctx: ServiceContext) -> None:
+        self.instance, self.done = ctx.instance, 0
+        ctx.queryable(KEY, self.answer)
+
+    def answer(self, req: common_pb2.KeyValue) -> common_pb2.KeyValue:
+        self.done += 1
+        time.sleep(0.02)  # work that takes a while, so queries overlap
+        return common_pb2.KeyValue(key=self.instance, value=req.value)
+
+
+@pytest.fixture
+def work_registry(tmp_path) -> Registry:
+    data = json.loads(DEFAULT_REGISTRY.read_text())
+    data["entries"].append(
+        {
+            "key": KEY,
+            "kind": "queryable",
+            "producer": "worker",
+            "request": "ltodo_msgs.KeyValue",
+            "reply": "ltodo_msgs.KeyValue",
+            "scalable": True,
+        }
+    )
+    path = tmp_path / "registry.json"
+    path.write_text(json.dumps(data))
+    return Registry.load(path)
+
+
+def test_two_replicas_over_a_router_each_do_half_and_one_stopping_loses_nothing(router, work_registry):
+    buses = [ZenohBus.open("client", [router], []) for _ in range(3)]
+    workers = [Worker(), Worker()]
+    try:
+        for w, bus, name in zip(workers, buses, ("worker-a", "worker-b"), strict=False):
+            start(w, RuntimeConfig(instance=name, tap=False), bus, work_registry)
+        client = buses[2]
+        q = balanced(client, KEY, "worker")
+        deadline = time.monotonic() + 10
+        while len(q.instances(fresh=True)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert q.instances() == ["worker-a", "worker-b"]
+
+        def ask(i: int) -> str:
+            reply = q.query(common_pb2.KeyValue(value=str(i)), common_pb2.KeyValue, timeout=5.0)
+            assert reply.value == str(i)
+            return reply.key
+
+        with ThreadPoolExecutor(2) as pool:  # 16 requests, 2 in flight
+            served = list(pool.map(ask, range(16)))
+        assert sorted(served) == ["worker-a"] * 8 + ["worker-b"] * 8
+        assert [w.done for w in workers] == [8, 8], "every request was worked on exactly once"
+        # a plain query on the key still reaches every replica: what balancing avoids
+        assert len(client.query(KEY, common_pb2.KeyValue(), common_pb2.KeyValue, all_replies=True)) == 2
+        assert replica_key(KEY, "worker-a") == "test/work/worker-a"
+
+        buses[0].close()  # replica a stops: its queryables and token go
+        served = [ask(100 + i) for i in range(6)]
+        assert served == ["worker-b"] * 6
+        assert workers[0].done == 9 and workers[1].done == 8 + 1 + 6  # the plain query, then 6
+    finally:
+        for bus in buses:
+            bus.close()
