@@ -481,16 +481,16 @@ class ZenohBus(Bus):
             raise NoReply(f"no reply on {key} within {timeout} s")
         return replies
 
-    def tap(self, service: str, instance: str) -> Tap:
-        from ltodo_msgs import recorder_pb2
-
+    def _background_publisher(self, key: str, msg_type: type[Message]) -> tuple[Any, Callable[[], bool]]:
+        """A publisher for recorders (taps, stream batches) and the test of whether anybody
+        subscribes: background priority, behind replies and samples on the link; congestion
+        control BLOCK, which blocks only the tap's or batcher's own thread."""
         zenoh = self._zenoh
-        key = TAP_KEY.format(service=service, instance=instance)
         pub = self.session.declare_publisher(
             key,
-            encoding=encoding_of(recorder_pb2.QueryExchange),
-            congestion_control=zenoh.CongestionControl.BLOCK,  # blocks the tap's thread only
-            priority=zenoh.Priority.BACKGROUND,  # behind replies and samples on the link
+            encoding=encoding_of(msg_type),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.BACKGROUND,
         )
         self._declared.append(pub)
 
@@ -500,6 +500,13 @@ class ZenohBus(Bus):
             except Exception:  # session closing: nobody to tell
                 return False
 
+        return pub, listening
+
+    def tap(self, service: str, instance: str) -> Tap:
+        from ltodo_msgs import recorder_pb2
+
+        key = TAP_KEY.format(service=service, instance=instance)
+        pub, listening = self._background_publisher(key, recorder_pb2.QueryExchange)
         tap = Tap(service, instance, pub.put, listening, threaded=True)
         self._taps.append(tap)
         return tap
@@ -507,19 +514,8 @@ class ZenohBus(Bus):
     def stream_batcher(self, service: str, instance: str) -> StreamBatcher:
         from ltodo_msgs import recorder_pb2
 
-        zenoh = self._zenoh
         key = STREAM_KEY.format(service=service, instance=instance)
-        pub = self.session.declare_publisher(
-            key,
-            encoding=encoding_of(recorder_pb2.MessageBatch),
-            congestion_control=zenoh.CongestionControl.BLOCK,  # blocks the batcher's thread only
-            priority=zenoh.Priority.BACKGROUND,
-        )
-        self._declared.append(pub)
-
-        def listening() -> bool:
-            return bool(pub.matching_status.matching)
-
+        pub, listening = self._background_publisher(key, recorder_pb2.MessageBatch)
         batcher = StreamBatcher(service, instance, pub.put, listening, threaded=True)
         self._batchers.append(batcher)
         return batcher
