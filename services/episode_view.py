@@ -87,7 +87,14 @@ class EpisodeView:
 
 
 def episode_steps(recording, episode: int | None = None) -> EpisodeView:
-    """Line up frames, topology answers and decisions of one episode (default: the last)."""
+    """Line up frames, topology answers and decisions of one episode (default: the last).
+
+    Each observation (an ``observe`` decision) is one step, drawn on the capture it was made on;
+    the decisions after it, up to the next observation, were made on that frame too. A frame's
+    stamp is the simulator's time, which does not move between captures with no motion between
+    them (two observations in one policy step, lockstep), so observations and captures are paired
+    in order: each observation takes the first capture after the previous one's that carries its
+    stamp. An observation with no such capture is not shown; its decisions join ``before``."""
     try:
         run = find_episode(recording, episode)
     except NoEpisode as exc:  # said as this module always has, without the replay's detail
@@ -96,20 +103,26 @@ def episode_steps(recording, episode: int | None = None) -> EpisodeView:
     decisions = run.decisions
     captures = run.captures()
     topo = run.during(TOPOLOGY_KEY)
-    by_stamp = {x.reply.frame.header.stamp_ns: x for x in captures}
     steps: list[ViewStep] = []
     before: list[policy_pb2.PolicyDecision] = []
-    seen: dict[int, ViewStep] = {}
+    target: ViewStep | None = None
+    nxt = 0  # the first capture no observation has taken yet
     for d in decisions:
-        if d.branch == "observe" and d.step not in seen:
-            cap = by_stamp.get(d.frame_stamp_ns)
-            if cap is None:
-                continue
-            step = ViewStep(len(steps) + 1, cap.reply.frame)
-            step._captured_ns = cap.replied_ns  # type: ignore[attr-defined]
-            seen[d.step] = step
-            steps.append(step)
-        target = seen.get(d.step)
+        if d.branch == "observe":
+            k = next(
+                (
+                    i
+                    for i in range(nxt, len(captures))
+                    if captures[i].reply.frame.header.stamp_ns == d.frame_stamp_ns
+                ),
+                None,
+            )
+            target = None
+            if k is not None:
+                cap, nxt = captures[k], k + 1
+                target = ViewStep(len(steps) + 1, cap.reply.frame)
+                target._captured_ns = cap.replied_ns  # type: ignore[attr-defined]
+                steps.append(target)
         (target.decisions if target is not None else before).append(d)
     # topology answers belong to the frame captured last before they were asked
     for x in topo:

@@ -46,9 +46,9 @@ def _x(key: str, t0: int, t1: int, reply, request=None) -> RecordedExchange:
     return RecordedExchange(key, request, reply, "" if reply is not None else "failed", t0, t1, "s", "s-1")
 
 
-def _capture(t: int, stamp: int) -> RecordedExchange:
+def _capture(t: int, stamp: int, seq: int = 0) -> RecordedExchange:
     frame = camera_pb2.Frame()
-    frame.header.stamp_ns = stamp
+    frame.header.stamp_ns, frame.header.seq = stamp, seq
     return _x(CAPTURE_KEY, t, t + 1, camera_pb2.CaptureReply(frame=frame))
 
 
@@ -148,3 +148,44 @@ def test_a_recorded_episode_is_found_with_its_frames(path):
         x.reply.frame.header.stamp_ns for x in run.captures() if x.reply.frame.header.stamp_ns in observed
     ]
     assert all(s.frame in recorded.frames for s in episode_steps(rec).steps)
+
+
+def test_two_observations_of_one_step_on_frames_of_one_stamp_are_each_on_their_own_frame():
+    """Lockstep: no motion between two captures, so both carry the same sim-time stamp; each
+    observation is still drawn on the capture it was made on, with the decisions and topology
+    answers that followed it."""
+    ep = [_x(EPISODE_KEY, 100, 200, policy_pb2.EpisodeStatus(episode_id=1), policy_pb2.EpisodeRequest())]
+    caps = [_capture(110, 0, seq=1), _capture(130, 0, seq=2)]
+    topo = [
+        _x(TOPOLOGY_KEY, t, t + 1, topology_pb2.TopologyReply(knot_type=k))
+        for t, k in ((115, "a"), (135, "b"))
+    ]
+    decisions = [
+        policy_pb2.PolicyDecision(episode_id=1, step=1, branch=b, frame_stamp_ns=0)
+        for b in ("observe", "working_end", "observe", "knot")
+    ]
+    view = episode_steps(_Recording(ep + caps + topo, decisions), 1)
+    assert [s.frame.header.seq for s in view.steps] == [1, 2]
+    assert [[d.branch for d in s.decisions] for s in view.steps] == [
+        ["observe", "working_end"],
+        ["observe", "knot"],
+    ]
+    assert [[t.knot_type for t in s.topology] for s in view.steps] == [["a"], ["b"]]
+    assert view.before == []
+
+
+def test_each_recorded_observation_is_drawn_on_the_frame_it_was_made_on():
+    """knot_distractors-1: step 1 observes twice (before and after choosing the working end) on
+    two captures that both carry stamp 0."""
+    rec = open_recording(Path(__file__).parent / "episodes" / "knot_distractors-1.mcap")
+    run = find_episode(rec)
+    caps = [x.reply.frame for x in run.captures()]
+    observations = [d for d in run.decisions if d.branch == "observe"]
+    assert [f.header.stamp_ns for f in caps] == [0, 0] and [d.step for d in observations] == [1, 1]
+    view = episode_steps(rec)
+    assert [s.observe for s in view.steps] == observations
+    assert [s.frame for s in view.steps] == caps  # step 1's first observation: the first capture
+    assert [s.frame.header.seq for s in view.steps] == [caps[0].header.seq, caps[1].header.seq]
+    assert [d.branch for d in view.steps[0].decisions] == ["observe", "working_end"]
+    assert [d for s in view.steps for d in s.decisions] == run.decisions and view.before == []
+    assert all(s.topology for s in view.steps)
