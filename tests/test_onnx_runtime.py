@@ -149,3 +149,16 @@ def test_network_classes_refuse_both_runtimes_or_neither(network) -> None:
         DEFAULT_WEIGHTS if network is LearnedTracer else DEFAULT_ENDPOINT_WEIGHTS, runtime="onnx"
     )
     assert (t.model, t.runtime) == (None, "onnx") and t.onnx is not None
+
+
+def test_the_classifier_refuses_both_runtimes_or_neither() -> None:
+    exported = CnnClassifier.load(CLASSIFIER_WEIGHTS, runtime="onnx")
+    assert (exported.net, exported.runtime) == (None, "onnx") and exported.onnx is not None
+    net = CnnClassifier.load(CLASSIFIER_WEIGHTS).net.train()
+    torch_clf = CnnClassifier(net)
+    assert torch_clf.net is net and torch_clf.runtime == "torch" and not net.training
+    for both_or_neither in [(net, exported.onnx), (None, None)]:
+        with pytest.raises(ValueError, match="give the torch model or the exported network"):
+            CnnClassifier(both_or_neither[0], onnx=both_or_neither[1])
+    with pytest.raises(ValueError, match="temperature must be positive"):  # checked first, as before
+        CnnClassifier(None, temperature=0.0)

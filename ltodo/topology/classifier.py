@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from ltodo.image_ops import bilinear, rotated_grid
-from ltodo.onnx_runtime import OnnxModel, check_runtime, load_exported
+from ltodo.onnx_runtime import OnnxModel, check_runtime, choose_runtime, load_exported
 from ltodo.topology.trace_crossings import TraceVisit
 
 _SQUARE3 = np.ones((3, 3), np.uint8)
@@ -199,11 +199,8 @@ class CnnClassifier:
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be positive, got {temperature}")
-        if (net is None) == (onnx is None):
-            raise ValueError("give the torch net or the exported network (onnx), one of them")
-        self.net = None if net is None else net.eval()
+        self.net, self.runtime = choose_runtime(net, onnx)
         self.onnx = onnx
-        self.runtime = "torch" if onnx is None else "onnx"
         self.temperature = float(temperature)
         channels = net.in_channels if net is not None else int(onnx.session.get_inputs()[0].shape[1])
         self.crop = crop or CropParameters(colour=channels == 6)
