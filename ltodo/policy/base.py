@@ -76,8 +76,9 @@ class Policy(abc.ABC):
     """One task's decision loop over :class:`Ports`.
 
     A policy that moves the cable runs each primitive through :meth:`_run_primitive`, so every
-    task counts actions, times them and says their outcomes alike; it then sets ``ports``,
-    ``actions`` and ``compute`` in :meth:`run` and defines :meth:`_decide` and :meth:`_finish`."""
+    task counts actions, times them and says their outcomes alike, and says each decision with
+    :meth:`_decide`; it then sets ``ports``, ``actions``, ``compute``, ``step``, ``frame_stamp``
+    and ``decisions`` in :meth:`run` and defines :meth:`_finish`."""
 
     task: ClassVar[str]
     default_actions: ClassVar[int] = 10
@@ -85,14 +86,21 @@ class Policy(abc.ABC):
     ports: Ports
     actions: int  # primitives the robot accepted so far
     compute: list[float]  # per accepted primitive: seconds from its frame's capture to its plan
+    step: int  # the policy's own steps (one per look at the cable), from 1
+    frame_stamp: int  # the stamp of the frame the current decisions are made on
+    decisions: list[Decision]  # every decision said so far, in order
 
     @abc.abstractmethod
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
         """Run one episode to its end."""
 
     def _decide(self, branch: str, reason: str, **kw) -> Decision:
-        """Record and publish one decision (defined by the policies that run primitives)."""
-        raise NotImplementedError(f"{type(self).__name__} publishes no decisions")
+        """Record one decision (a ``branch`` with its ``reason`` and :class:`Decision` fields
+        ``kw``) on the current step and frame, and publish it."""
+        d = Decision(self.step, self.actions, branch, reason, frame_stamp=self.frame_stamp, **kw)
+        self.decisions.append(d)
+        self.ports.log.publish(d)
+        return d
 
     def _finish(self, outcome: str, reason: str, message: str) -> NoReturn:
         """End the episode (defined by the policies that run primitives)."""

@@ -195,12 +195,6 @@ class Inspect(Policy):
             return f"over {self.time_limit:.0f} s"
         return ""
 
-    def _decide(self, branch: str, reason: str, **kw) -> Decision:
-        d = Decision(self.step, self.actions, branch, reason, frame_stamp=self.frame_stamp, **kw)
-        self.decisions.append(d)
-        self.ports.log.publish(d)
-        return d
-
     def _finish(self, outcome: str, reason: str, message: str, details: dict | None = None) -> NoReturn:
         self._decide(
             "done" if outcome == "succeeded" else "stop", f"{reason}: {message}", details=details or {}

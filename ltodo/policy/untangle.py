@@ -169,12 +169,6 @@ class Untangle(Policy):
         self._decide("done" if outcome == "succeeded" else "stop", f"{reason}: {message}")
         raise _Stop({"outcome": outcome, "reason": reason, "message": message, "verified": verified})
 
-    def _decide(self, branch: str, reason: str, **kw) -> Decision:
-        d = Decision(self.step, self.actions, branch, reason, frame_stamp=self.frame_stamp, **kw)
-        self.decisions.append(d)
-        self.ports.log.publish(d)
-        return d
-
     def _iterate(self) -> None:
         self.step += 1
         t0 = self.ports.clock()

@@ -92,3 +92,24 @@ def test_a_failed_primitive_ends_the_episode_as_a_manipulation_failure():
         "home failed: INTERNAL the arm stopped",
     )
     assert [d.branch for d in p.log.decisions] == ["knot", "outcome"]
+
+
+class _SaysDecisions(_OnePrimitive):
+    """The base class's ``_decide``: on the policy's step and frame, kept and published."""
+
+    _decide = Policy._decide
+
+    def __init__(self, outcome: MotionOutcome) -> None:
+        super().__init__(outcome)
+        self.step, self.frame_stamp, self.decisions = 3, 1234, []
+
+
+def test_the_base_decide_says_each_decision_on_the_current_step_and_frame():
+    p = _SaysDecisions(MotionOutcome("succeeded"))
+    p._run_primitive("knot", "dilate", Home(), since=9.0, knot_type="3_1")
+    assert p.decisions == p.log.decisions
+    assert [(d.step, d.actions, d.branch, d.frame_stamp) for d in p.decisions] == [
+        (3, 0, "knot", 1234),
+        (3, 1, "outcome", 1234),
+    ]
+    assert p.decisions[0].knot_type == "3_1" and p.decisions[1].outcome.status == "succeeded"
