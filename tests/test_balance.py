@@ -8,6 +8,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import pytest
 
 from ltodo_msgs import common_pb2
@@ -171,3 +172,58 @@ def test_two_replicas_over_a_router_each_do_half_and_one_stopping_loses_nothing(
     finally:
         for bus in buses:
             bus.close()
+
+
+@pytest.mark.slow
+def test_a_perception_replica_killed_under_load_loses_no_request(tmp_path):
+    """Two real perception processes (``ltodo up --scale perception=2``), trace requests two at a
+    time through the policy's port, one replica SIGKILLed while it holds requests: every request
+    is answered, by the survivor once the dead one is found out, and nothing is answered twice."""
+    import os
+    import signal
+
+    from ltodo.perception.synth import SynthParams, render
+    from ltodo.policy.camera_model import PinholeCamera
+    from ltodo.policy.ports import Frame
+    from services import launcher
+    from services.policy.ports import BusPerception
+
+    rgb = render(5, SynthParams(width=516, height=386)).rgb
+    stack = launcher.Stack(
+        run_dir=tmp_path,
+        port=launcher.free_port(),
+        services=("perception",),
+        scale={"perception": 2},
+        executor=False,
+    )
+    stack.start(timeout=180.0)
+    bus = ZenohBus.open("client", [stack.endpoint], [])
+    try:
+        port = BusPerception(bus, timeout=60.0)
+        deadline = time.monotonic() + 30
+        while len(port.querier.instances(fresh=True)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert port.querier.instances() == ["perception-1", "perception-2"]
+        h, w = rgb.shape[:2]
+        camera = PinholeCamera(w, h, 500.0, 500.0, (w - 1) / 2, (h - 1) / 2)
+        frame = Frame(rgb, np.ones((h, w), np.float32), camera)
+        victim = next(c for c in stack.children if c.name == "perception-1")
+        killed = threading.Event()
+
+        def trace(i: int) -> int:
+            if i == 6:  # mid-load, while both replicas hold requests
+                os.kill(victim.pid, signal.SIGKILL)
+                killed.set()
+            return len(port.trace(frame).traces)
+
+        with ThreadPoolExecutor(2) as pool:
+            counts = list(pool.map(trace, range(16)))
+        assert killed.is_set() and len(counts) == 16 and min(counts) > 0
+        answered = port.querier.answered
+        assert sum(answered.values()) == 16, answered
+        assert answered["perception-2"] > answered.get("perception-1", 0)
+        assert port.querier.retried >= 1, "the request the dead replica held went to the survivor"
+        assert port.querier.instances(fresh=True) == ["perception-2"]
+    finally:
+        bus.close()
+        stack.stop()
