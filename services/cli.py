@@ -58,6 +58,7 @@ def _stack(args: argparse.Namespace) -> launcher.Stack:
         scale=_scale(args.scale),
         executor=not args.no_executor,
         pace=args.pace,
+        secure=getattr(args, "secure", False),
     )
 
 
@@ -65,7 +66,13 @@ def cmd_router(args: argparse.Namespace) -> int:
     from services.router import run_router
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
-    return run_router(args.listen)
+    from services.access import AccessError
+
+    try:
+        return run_router(args.listen, users=Path(args.users) if args.users else None)
+    except AccessError as exc:
+        print(f"ltodo router: {exc}", file=sys.stderr)
+        return 2
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -414,10 +421,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a Zenoh router")
     p.add_argument("--listen", action="append", default=None)
+    p.add_argument(
+        "--users",
+        default=None,
+        help="user:password file: admit only these users, and only the policy and operator may "
+        "command the executor (services/access.py)",
+    )
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("up", help="start the local stack")
     stack_args(p)
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="the router admits only the stack's users (random passwords in <run dir>/zenoh-users.txt) "
+        "and only the policy and operator may command the executor",
+    )
     p.add_argument("--detach", action="store_true", help="return once everything is ready")
     p.set_defaults(func=cmd_up)
 

@@ -128,6 +128,8 @@ class Child:
     name: str
     argv: list[str]
     proc: subprocess.Popen | None = None
+    #: extra environment (its Zenoh credentials in a secure stack)
+    env: dict[str, str] = field(default_factory=dict)
 
     @property
     def pid(self) -> int:
@@ -145,7 +147,21 @@ class Stack:
     scale: dict[str, int] = field(default_factory=dict)
     executor: bool = True
     pace: str = "auto"  # the executor's pace: auto (follows the simulator), realtime or lockstep
+    #: a router that admits only the stack's own users, each with a random password, and lets only
+    #: the policy and the operator command the executor (services.access)
+    secure: bool = False
     children: list[Child] = field(default_factory=list)
+    users: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def users_file(self) -> Path:
+        return self.run_dir / "zenoh-users.txt"
+
+    def credentials(self, user: str = "operator") -> dict[str, str]:
+        """The environment that logs a client in as ``user`` (empty for an open stack)."""
+        if not self.secure:
+            return {}
+        return {"LTODO_ZENOH_USER": user, "LTODO_ZENOH_PASSWORD": self.users[user]}
 
     @property
     def endpoint(self) -> str:
@@ -154,14 +170,17 @@ class Stack:
     def plan(self) -> list[Child]:
         """Router first, then the executor and the services (with their replicas)."""
         py = [sys.executable, "-m"]
-        out = [Child("router", [*py, "services.cli", "router", "--listen", self.endpoint])]
+        router = [*py, "services.cli", "router", "--listen", self.endpoint]
+        if self.secure:
+            router += ["--users", str(self.users_file)]
+        out = [Child("router", router)]
         common = ["--connect", self.endpoint]
         if self.executor:
             argv = [str(executor_binary()), "run", *common, "--instance", "executor-1"]
             pace = executor_pace(self.pace, self.services)
             if pace is not None:
                 argv += ["--pace", pace]
-            out.append(Child("executor-1", argv))
+            out.append(Child("executor-1", argv, env=self._login("executor")))
         for name in self.services:
             if name not in PYTHON_SERVICES:
                 raise LaunchError(f"unknown service {name!r}; known: {', '.join(PYTHON_SERVICES)}")
@@ -169,8 +188,11 @@ class Stack:
                 argv = [*py, f"services.{name}", *common, "--instance", f"{name}-{i}"]
                 if name == "recorder":
                     argv += ["--out-dir", str(self.run_dir / "recordings")]
-                out.append(Child(f"{name}-{i}", argv))
+                out.append(Child(f"{name}-{i}", argv, env=self._login(name)))
         return out
+
+    def _login(self, user: str) -> dict[str, str]:
+        return self.credentials(user) if self.secure and user in self.users else {}
 
     def _spawn(self, child: Child) -> None:
         logs = self.run_dir / "logs"
@@ -178,6 +200,7 @@ class Stack:
         with open(logs / f"{child.name}.log", "ab") as log:
             child.proc = subprocess.Popen(
                 child.argv,
+                env={**os.environ, **child.env} if child.env else None,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -191,6 +214,10 @@ class Stack:
         if port_open(self.port):
             raise LaunchError(f"port {self.port} is in use: is a stack already up? (`ltodo down`)")
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        if self.secure:
+            from services.access import write_users
+
+            self.users = write_users(self.users_file, ["executor", *PYTHON_SERVICES, "operator"])
         planned = self.plan()
         try:
             self._spawn(planned[0])
@@ -226,7 +253,7 @@ class Stack:
         """Query every status queryable once."""
         from services.runtime.bus import BusError, ZenohBus
 
-        bus = ZenohBus.open("client", [self.endpoint], [])
+        bus = ZenohBus.open("client", [self.endpoint], [], env=self.credentials() or None)
         try:
             return bus.query(
                 "ltodo/status/**", None, health_pb2.ServiceStatus, timeout=timeout, all_replies=True

@@ -92,6 +92,25 @@ pub fn zenoh_config(config: &NodeConfig) -> anyhow::Result<zenoh::Config> {
         serde_json::to_string(&config.connect)?,
     )?;
     set(&mut zc, "scouting/multicast/enabled", "false".into())?;
+    // Credentials for a router that authenticates (`ltodo router --users FILE`), as the Python
+    // services take them (services/runtime/bus.py): both or neither.
+    let user = std::env::var("LTODO_ZENOH_USER").unwrap_or_default();
+    let password = std::env::var("LTODO_ZENOH_PASSWORD").unwrap_or_default();
+    if user.is_empty() != password.is_empty() {
+        anyhow::bail!("set both LTODO_ZENOH_USER and LTODO_ZENOH_PASSWORD, or neither");
+    }
+    if !user.is_empty() {
+        set(
+            &mut zc,
+            "transport/auth/usrpwd/user",
+            serde_json::to_string(&user)?,
+        )?;
+        set(
+            &mut zc,
+            "transport/auth/usrpwd/password",
+            serde_json::to_string(&password)?,
+        )?;
+    }
     Ok(zc)
 }
 

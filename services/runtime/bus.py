@@ -320,17 +320,31 @@ class _Worker:
         return not self._thread.is_alive()
 
 
-def zenoh_config(mode: str, connect: list[str], listen: list[str]) -> Any:
-    """A zenoh Config for our deployments: explicit endpoints, multicast scouting off."""
+USER_ENV, PASSWORD_ENV = "LTODO_ZENOH_USER", "LTODO_ZENOH_PASSWORD"
+
+
+def zenoh_config(mode: str, connect: list[str], listen: list[str], env: dict[str, str] | None = None) -> Any:
+    """A zenoh Config for our deployments: explicit endpoints, multicast scouting off; with
+    ``LTODO_ZENOH_USER`` and ``LTODO_ZENOH_PASSWORD`` set, the session authenticates with them
+    (a router started with ``--users`` admits nobody else, and its access control decides what
+    each user may do: :mod:`services.access`)."""
     import json
+    import os
 
     import zenoh
 
+    env = os.environ if env is None else env
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    user, password = env.get(USER_ENV, ""), env.get(PASSWORD_ENV, "")
+    if bool(user) != bool(password):
+        raise ValueError(f"set both {USER_ENV} and {PASSWORD_ENV}, or neither")
+    if user:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return conf
 
 
@@ -352,11 +366,14 @@ class ZenohBus(Bus):
         self._lock = threading.Lock()
 
     @classmethod
-    def open(cls, mode: str, connect: list[str], listen: list[str]) -> ZenohBus:
-        """Open a session (client of a router by default)."""
+    def open(
+        cls, mode: str, connect: list[str], listen: list[str], env: dict[str, str] | None = None
+    ) -> ZenohBus:
+        """Open a session (client of a router by default); ``env``: where the credentials come
+        from (default the process environment, see :func:`zenoh_config`)."""
         import zenoh
 
-        return cls(zenoh.open(zenoh_config(mode, connect, listen)))
+        return cls(zenoh.open(zenoh_config(mode, connect, listen, env)))
 
     def publisher(self, key: str, msg_type: type[Message], batch: StreamBatcher | None = None) -> Publisher:
         pub = self.session.declare_publisher(key, encoding=encoding_of(msg_type))
