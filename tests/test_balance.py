@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ltodo_msgs import common_pb2
+from services import launcher
 from services.runtime.balance import BalancedQuerier, balanced, replica_key
 from services.runtime.bus import BusError, NoReply, ZenohBus
 from services.runtime.config import RuntimeConfig
@@ -185,7 +186,6 @@ def test_a_perception_replica_killed_under_load_loses_no_request(tmp_path):
     from ltodo.perception.synth import SynthParams, render
     from ltodo.policy.camera_model import PinholeCamera
     from ltodo.policy.ports import Frame
-    from services import launcher
     from services.policy.ports import BusPerception
 
     rgb = render(5, SynthParams(width=516, height=386)).rgb
@@ -227,3 +227,52 @@ def test_a_perception_replica_killed_under_load_loses_no_request(tmp_path):
     finally:
         bus.close()
         stack.stop()
+
+
+@pytest.mark.slow
+def test_an_episode_completes_when_a_perception_replica_is_killed_in_it(tmp_path, executor_bin, monkeypatch):
+    """The whole stack with two perception replicas; perception-1 is SIGKILLed right after it
+    answered its first trace of the episode. The episode runs to its end on perception-2, and the
+    recording shows every trace request answered once, none after the kill by the dead replica."""
+    import os
+    import signal
+
+    from services.experiment import EpisodeRunner
+    from services.recorder.reader import open_recording
+
+    monkeypatch.setenv("LTODO_TIME_LIMIT", "7200")
+    stack = launcher.Stack(run_dir=tmp_path, port=launcher.free_port(), scale={"perception": 2})
+    stack.start(timeout=180.0)
+    bus = ZenohBus.open("client", [stack.endpoint], [])
+    killed_at: list[int] = []
+    try:
+        victim = next(c for c in stack.children if c.name == "perception-1")
+
+        def on_exchange(_data: bytes, _key: str, received_ns: int) -> None:
+            if not killed_at:
+                os.kill(victim.pid, signal.SIGKILL)
+                killed_at.append(received_ns)
+
+        bus.subscribe_raw("ltodo/tap/perception/perception-1", on_exchange)
+        result, status, decisions = EpisodeRunner(bus).run("-", "overhand", 1, max_actions=2, timeout=1200)
+    finally:
+        bus.close()
+        stack.stop()
+    assert killed_at, "perception-1 answered a trace and was killed"
+    assert result.error == "" and status.error.code == 0, result.error
+    assert result.actions >= 1 and decisions
+    (path,) = [p for p in (tmp_path / "recordings").glob("*-ep1-*.mcap")]
+    traces = open_recording(path).exchanges("ltodo/perception/trace")
+    by = {x.instance for x in traces}
+    assert by == {"perception-1", "perception-2"}, by
+    assert all(x.error == "" for x in traces)
+    after = [x for x in traces if x.received_ns > killed_at[0]]
+    assert after and {x.instance for x in after} == {"perception-2"}
+    requests = [x.request.SerializeToString() for x in traces]
+    starts = [x.received_ns for x in traces]
+    # answered twice would be the same request served by two replicas at once
+    assert not any(
+        requests[i] == requests[j] and abs(starts[i] - starts[j]) < 1e9
+        for i in range(len(traces))
+        for j in range(i + 1, len(traces))
+    )
