@@ -185,7 +185,8 @@ def _with_stack(args: argparse.Namespace, name: str, body) -> int:
             print(f"ltodo {name}: {exc}", file=sys.stderr)
             return 1
         print(launcher.format_statuses(stack.statuses()), flush=True)
-    bus = ZenohBus.open("client", [f"tcp/127.0.0.1:{args.port}"], [])
+    env = stack.credentials() if stack is not None else launcher.operator_env(Path(args.run_dir))
+    bus = ZenohBus.open("client", [f"tcp/127.0.0.1:{args.port}"], [], env=env or None)
     started = time.time()
     try:
         return body(bus)

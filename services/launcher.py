@@ -253,7 +253,8 @@ class Stack:
         """Query every status queryable once."""
         from services.runtime.bus import BusError, ZenohBus
 
-        bus = ZenohBus.open("client", [self.endpoint], [], env=self.credentials() or None)
+        env = self.credentials() or operator_env(self.run_dir)
+        bus = ZenohBus.open("client", [self.endpoint], [], env=env)
         try:
             return bus.query(
                 "ltodo/status/**", None, health_pb2.ServiceStatus, timeout=timeout, all_replies=True
@@ -282,6 +283,7 @@ class Stack:
             "supervisor_pid": os.getpid(),
             "port": self.port,
             "ready": ready,
+            "secure": self.secure,
             "processes": [{"name": c.name, "pid": c.pid} for c in self.children],
         }
         tmp = self.run_dir / (STATE_FILE + ".tmp")
@@ -335,6 +337,20 @@ def read_state(run_dir: Path) -> dict | None:
     if not path.exists():
         return None
     return json.loads(path.read_text())
+
+
+def operator_env(run_dir: Path) -> dict[str, str] | None:
+    """The operator's credentials for tools run against the stack of ``run_dir`` when it was
+    started ``--secure`` (from its users file); None for an open stack (the process environment
+    then decides, e.g. ``LTODO_ZENOH_USER`` set by hand)."""
+    state = read_state(run_dir)
+    users_file = run_dir / "zenoh-users.txt"
+    if not state or not state.get("secure") or not users_file.exists():
+        return None
+    from services.access import read_users
+
+    users = read_users(users_file)
+    return {"LTODO_ZENOH_USER": "operator", "LTODO_ZENOH_PASSWORD": users["operator"]}
 
 
 def down(run_dir: Path, timeout: float = 20.0) -> tuple[bool, list[str]]:

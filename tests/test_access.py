@@ -76,6 +76,10 @@ def test_in_a_secure_stack_only_the_policy_commands_the_executor_and_nothing_els
         assert ack.accepted, ack
         assert got.wait(10), "the policy's command moved the robot"
         assert all(m.command_id != 666 for m in moved)
+        # `ltodo status` from another terminal: a Stack of the same run dir finds the operator's login
+        assert launcher.operator_env(tmp_path)["LTODO_ZENOH_USER"] == "operator"
+        seen = {st.instance for st in launcher.Stack(run_dir=tmp_path, port=stack.port).statuses()}
+        assert {"executor-1", "topology-1"} <= seen
         # no credentials, or wrong ones: not even admitted
         for env in ({}, {"LTODO_ZENOH_USER": "policy", "LTODO_ZENOH_PASSWORD": "guess"}):
             with pytest.raises(Exception, match="connect"):
