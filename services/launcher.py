@@ -253,7 +253,8 @@ class Stack:
         """Query every status queryable once."""
         from services.runtime.bus import BusError, ZenohBus
 
-        env = self.credentials() or operator_env(self.run_dir)
+        # a stack this object started knows its users; another one's (``ltodo status``) are read once
+        env = self.credentials() if self.children else operator_env(self.run_dir)
         bus = ZenohBus.open("client", [self.endpoint], [], env=env)
         try:
             return bus.query(

@@ -92,12 +92,10 @@ class Registry:
                 raise RegistryError(f"registry {path}: entry {i}: {exc}") from None
             if entry.kind not in PRODUCER_KINDS:
                 raise RegistryError(f"registry {path}: {entry.key}: unknown kind {entry.kind!r}")
-            if entry.batched is not False and (entry.batched is not True or entry.kind != "publisher"):
-                raise RegistryError(f"registry {path}: {entry.key}: batched is for publishers, true or false")
-            if entry.scalable is not False and (entry.scalable is not True or entry.kind != "queryable"):
-                raise RegistryError(
-                    f"registry {path}: {entry.key}: scalable is for queryables, true or false"
-                )
+            for flag, kind in (("batched", "publisher"), ("scalable", "queryable")):
+                value = getattr(entry, flag)
+                if value is not False and (value is not True or entry.kind != kind):
+                    raise RegistryError(f"registry {path}: {entry.key}: {flag} is for {kind}s, true or false")
             for type_name in (entry.message, entry.request, entry.reply):
                 if type_name and type_name not in MESSAGES:
                     raise RegistryError(f"registry {path}: {entry.key}: unknown message type {type_name!r}")

@@ -41,7 +41,7 @@ class _OnePrimitive(Policy):
         self.ended: tuple[str, str, str] | None = None
 
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
-        raise NotImplementedError
+        raise AssertionError("these tests call _run_primitive directly, never run")
 
     def _decide(self, branch: str, reason: str, **kw) -> Decision:
         d = Decision(0, self.actions, branch, reason, **kw)
