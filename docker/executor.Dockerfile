@@ -1,14 +1,10 @@
-# First draft: builds executor-rs in a Rust toolchain image and runs it on a slim base.
-ARG BUILD_IMAGE=rust:1-bookworm
-ARG BASE_IMAGE=debian:bookworm-slim
-FROM ${BUILD_IMAGE} AS build
-WORKDIR /src
-COPY proto ./proto
-COPY executor-rs ./executor-rs
-COPY assets/yumi ./assets/yumi
-COPY scripts/cxx-env.sh ./scripts/cxx-env.sh
-RUN . scripts/cxx-env.sh && cd executor-rs && cargo build --release --locked
+# The executor: the release binary scripts/build-images.sh copies into docker/.bin (the build
+# scripts/setup.sh makes; it embeds assets/ and needs only libc, libgcc and libstdc++ at run time).
+# BASE_IMAGE: the project's ltodo-runtime:bookworm (mmdebstrap, ~15 MB) or a stock
+# debian:bookworm-slim; its glibc must be at least the build machine's.
+ARG BASE_IMAGE=ltodo-runtime:bookworm
 FROM ${BASE_IMAGE}
-COPY --from=build /src/executor-rs/target/release/executor-rs /usr/local/bin/executor-rs
+COPY docker/.bin/executor-rs /usr/local/bin/executor-rs
 ENV LTODO_CONNECT=tcp/router:7447
-ENTRYPOINT ["executor-rs", "run"]
+ENTRYPOINT ["/usr/local/bin/executor-rs"]
+CMD ["run"]

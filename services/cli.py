@@ -160,6 +160,45 @@ def cmd_down(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_health(args: argparse.Namespace) -> int:
+    """Exit 0 when an instance of the service answers READY on its status key, else 1 with one
+    line saying what answered (a compose healthcheck runs it in the service's container)."""
+    import re
+
+    from ltodo_msgs import health_pb2
+    from services.runtime.bus import BusError, ZenohBus
+
+    for part, what in ((args.service, "service"), (args.instance, "instance")):
+        if not re.fullmatch(r"[A-Za-z0-9_.*-]+", part):
+            print(
+                f"ltodo health: bad {what} {part!r}: one key chunk of letters, digits, _.-*", file=sys.stderr
+            )
+            return 2
+    # zenoh spells a wildcard inside a chunk `$*` (a chunk of its own is `*`)
+    instance = args.instance if args.instance == "*" else args.instance.replace("*", "$*")
+    key = f"ltodo/status/{args.service}/{instance}"
+    try:
+        bus = ZenohBus.open("client", [args.connect], [])
+    except Exception as exc:  # zenoh raises its own ZError for an unreachable or refused router
+        print(f"ltodo health: cannot reach {args.connect}: {exc}", file=sys.stderr)
+        return 1
+    try:
+        found = bus.query(key, None, health_pb2.ServiceStatus, timeout=args.timeout, all_replies=True)
+    except BusError as exc:
+        print(f"ltodo health: {key}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        bus.close()
+    ready = [s for s in found if s.state == health_pb2.SERVICE_STATE_READY]
+    key = f"ltodo/status/{args.service}/{args.instance}"
+    if ready:
+        print(", ".join(f"{s.instance} READY" for s in ready))
+        return 0
+    states = ", ".join(f"{s.instance} {health_pb2.ServiceState.Name(s.state)}" for s in found) or "no answer"
+    print(f"ltodo health: {key}: {states}", file=sys.stderr)
+    return 1
+
+
 def cmd_status(args: argparse.Namespace) -> int:
     stack = launcher.Stack(run_dir=Path(args.run_dir), port=args.port)
     statuses = stack.statuses(timeout=args.timeout)
@@ -170,11 +209,52 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+#: what an episode needs answering READY before it starts on a stack it did not start
+EPISODE_SERVICES = ("executor", "simulator", "perception", "topology", "policy")
+
+
+def wait_for_services(bus, names: tuple[str, ...], timeout: float) -> list[str]:
+    """Poll the stack's status queryables until each service in ``names`` has a READY instance;
+    the names still missing when ``timeout`` s have passed (empty: all ready)."""
+    from ltodo_msgs import health_pb2
+    from services.runtime.bus import BusError
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            found = bus.query(
+                "ltodo/status/**", None, health_pb2.ServiceStatus, timeout=2.0, all_replies=True
+            )
+        except BusError:
+            found = []
+        ready = {s.service for s in found if s.state == health_pb2.SERVICE_STATE_READY}
+        missing = [n for n in names if n not in ready]
+        if not missing or time.monotonic() >= deadline:
+            return missing
+        time.sleep(1.0)
+
+
 def _with_stack(args: argparse.Namespace, name: str, body) -> int:
     """Run ``body(bus)`` against the stack on ``args.port``, starting a local one if none answers
-    (and stopping it afterwards)."""
+    (and stopping it afterwards); with ``--connect ENDPOINT``, against the stack behind that router
+    (a compose deployment, another host), logged in with ``LTODO_ZENOH_USER``/``PASSWORD`` when
+    set, once the services an episode needs are READY."""
     from services.runtime.bus import ZenohBus
 
+    if getattr(args, "connect", None):
+        bus = ZenohBus.open("client", [args.connect], [])
+        try:
+            missing = wait_for_services(bus, EPISODE_SERVICES, args.timeout)
+            if missing:
+                print(
+                    f"ltodo {name}: not ready on {args.connect} after {args.timeout:.0f} s: "
+                    + ", ".join(missing),
+                    file=sys.stderr,
+                )
+                return 1
+            return body(bus)
+        finally:
+            bus.close()
     stack = None
     if not launcher.port_open(args.port):
         stack = _stack(args)
@@ -205,6 +285,22 @@ def _say_recordings(directory: Path, since: float) -> None:
         print(f"recording: {p}" + (f"  report: {report}" if report.exists() else "  (no report)"))
 
 
+def _wait_for_report(directory: Path, since: float, timeout: float) -> None:
+    """Wait for the recorder of a stack this command did not start to close the episode's
+    recording (its report is written as the file closes), then name both."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        files = [p for p in directory.glob("ltodo-*-ep*.mcap") if p.stat().st_mtime >= since]
+        if files and all(p.with_suffix(".html").exists() for p in files):
+            _say_recordings(directory, since)
+            return
+        time.sleep(1.0)
+    print(
+        f"ltodo episode: no closed recording with a report in {directory} after {timeout:.0f} s",
+        file=sys.stderr,
+    )
+
+
 def cmd_episode(args: argparse.Namespace) -> int:
     from ltodo.experiments import untangling as U
     from ltodo_msgs import policy_pb2
@@ -222,7 +318,15 @@ def cmd_episode(args: argparse.Namespace) -> int:
         print(f"ltodo episode: {exc}", file=sys.stderr)
         return 2
 
+    started = time.time()
+
     def body(bus) -> int:
+        code = episode(bus)
+        if getattr(args, "connect", None) and args.recordings:
+            _wait_for_report(Path(args.recordings), started, timeout=120.0)
+        return code
+
+    def episode(bus) -> int:
         runner = EpisodeRunner(bus)
         runner.on_decision = lambda d: print(describe(d), flush=True)
         print(f"episode: task={args.task} scenario={args.scenario} seed={args.seed}", flush=True)
@@ -419,6 +523,13 @@ def build_parser() -> argparse.ArgumentParser:
             help="the executor's pace; auto: lockstep with a lockstep simulator, else realtime",
         )
         p.add_argument("--timeout", type=float, default=60.0, help="seconds to become ready")
+        p.add_argument(
+            "--connect",
+            default=None,
+            metavar="ENDPOINT",
+            help="use the running stack behind this router (e.g. tcp/router:7447 under compose) "
+            "instead of starting a local one",
+        )
 
     p = sub.add_parser("router", help="run a Zenoh router")
     p.add_argument("--listen", action="append", default=None)
@@ -464,7 +575,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--max-actions", type=int, default=12, help="action budget of the episode")
     p.add_argument("--episode-timeout", type=float, default=1200.0, help="seconds to wait for the policy")
+    p.add_argument(
+        "--recordings",
+        default=None,
+        metavar="DIR",
+        help="with --connect: wait (up to 120 s) for the recorder to close the episode's recording "
+        "and report in DIR, and name them",
+    )
     p.set_defaults(func=cmd_episode)
+
+    p = sub.add_parser("health", help="exit 0 when a service instance answers READY (container healthchecks)")
+    p.add_argument("service", help="service name, e.g. perception")
+    p.add_argument("--instance", default="*", help="instance name or key pattern (default: any)")
+    p.add_argument(
+        "--connect",
+        default=os.environ.get("LTODO_CONNECT", f"tcp/127.0.0.1:{port}"),
+        help="router endpoint (default: LTODO_CONNECT, else the local port)",
+    )
+    p.add_argument("--timeout", type=float, default=3.0)
+    p.set_defaults(func=cmd_health)
 
     p = sub.add_parser("experiment", help="seeded episodes over a tier, scored -> EXPERIMENTS.md")
     p.add_argument("kind", choices=["untangle", "inspect"])
