@@ -171,10 +171,9 @@ def run(
     tracer_weights: str | None = None,
 ) -> dict:
     """Classify the crossings of ``n`` held-out frames per tier for each kind of path."""
-    import torch
-
     from ltodo.topology.classifier import DEFAULT_WEIGHTS, CnnClassifier
     from ltodo.topology.train_classifier import JitterParameters, jitter_path, scene_from_truth
+    from ltodo.torch_import import torch
     from services.perception.cli import read_dataset
     from services.simulator.frame_cache import cached_frames
 

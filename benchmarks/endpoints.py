@@ -47,12 +47,11 @@ def run(
     weights: str | None = None,
 ) -> dict:
     """Both detectors on ``n`` samples per tier; return the figures."""
-    import torch
-
     from ltodo.perception.endpoint_model import EndpointDetector, match
     from ltodo.perception.endpoints import detect_endpoints
     from ltodo.perception.mask import cable_mask
     from ltodo.perception.pipeline import DEFAULT_ENDPOINT_WEIGHTS
+    from ltodo.torch_import import torch
     from services.perception.cli import read_dataset
     from services.simulator.frame_cache import cached_frames
 

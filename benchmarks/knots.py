@@ -470,8 +470,6 @@ def run(
     verdict_count: int = 60,
 ) -> dict:
     """Every system on ``n`` scenes per tier; the closed-cable verdict timing; the figures as a dict."""
-    import torch
-
     from ltodo.perception.analytic import AnalyticTracer
     from ltodo.perception.learned import LearnedTracer, image_features
     from ltodo.perception.mask import cable_mask, colour_distance
@@ -484,6 +482,7 @@ def run(
     from ltodo.topology.correction import correct_crossings
     from ltodo.topology.knots import analyze_knots, knot_verdict
     from ltodo.topology.trace_crossings import crossings_from_traces
+    from ltodo.torch_import import torch
 
     torch.set_num_threads(1)
     clf = CnnClassifier.load(DEFAULT_WEIGHTS)

@@ -116,12 +116,12 @@ def run(
     unattended: bool = True,
 ) -> dict:
     """Trace every cable of ``n`` samples per tier with both tracers; return the figures."""
-    import torch
-
     from ltodo.perception.analytic import AnalyticTracer
-    from ltodo.perception.learned import LearnedTracer, image_features, reference_net
+    from ltodo.perception.learned import LearnedTracer, image_features
     from ltodo.perception.mask import cable_mask, colour_distance
     from ltodo.perception.pipeline import DEFAULT_WEIGHTS, find_endpoints
+    from ltodo.perception.tracer_net import reference_net
+    from ltodo.torch_import import torch
     from services.perception.cli import read_dataset
     from services.simulator.frame_cache import cached_frames
 
@@ -168,11 +168,12 @@ def run(
                     if name == "learned_torch":
                         torch_time.append(dt)
             # Unattended: start from the learned detector's end nearest the free end (within
-            # START_TOL), stop at the detector's ends; no truth goes into the tracer.
+            # START_TOL), stop at the detector's ends; no truth goes into the tracer. Detector and
+            # tracer both on onnxruntime: the path a serving image without torch runs.
             if unattended:
                 dist = colour_distance(rgb)
                 mask = cable_mask(rgb, dist=dist)
-                free, found = find_endpoints(rgb, mask, "learned")
+                free, found = find_endpoints(rgb, mask, "learned", runtime="onnx")
                 for cable in truth["cables"]:
                     d = np.linalg.norm(free - np.asarray(cable["endpoint_b"]), axis=1) if len(free) else []
                     if len(d) == 0 or d.min() > START_TOL:
@@ -271,8 +272,10 @@ def report(r: dict) -> str:
         f"every point within {PATH_TOL:.0f} px of the true centreline, "
         f"nothing skipped (every true point within {COVER_TOL:.0f} px of the trace). "
         "Targets: >= 95 % on unseen and each multi tier; <= 0.3 s per trace (issue 16: <= 0.1 s); "
-        ">= 10x faster than a reference-sized network. The learned tracer runs on onnxruntime as "
-        "served (`models/tracer/tracer.onnx`); the torch column runs the same weights in torch.",
+        ">= 10x faster than a reference-sized network. The learned tracer runs on onnxruntime "
+        "(`models/tracer/tracer.onnx`, what a serving image without torch runs; unattended: the "
+        "endpoint detector too); the torch column runs the same weights in torch (the services' "
+        "default runtime).",
         "",
         "| tier | traces | analytic success | learned success | learned success (torch) "
         "| learned unattended | analytic wrong end "
@@ -291,7 +294,7 @@ def report(r: dict) -> str:
         )
     lines += [
         "",
-        "Failures by kind (analytic / learned): "
+        "Failures by kind (analytic / learned on onnxruntime): "
         + "; ".join(f"**{f}**" for f in FAILURES)
         + " (see `failure_kind`).",
         "",

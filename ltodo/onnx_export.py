@@ -13,10 +13,8 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-import torch
-from torch import nn
-
 from ltodo.onnx_runtime import file_sha256, onnx_path
+from ltodo.torch_import import nn, torch
 
 OPSET = 17
 MODELS = Path(__file__).resolve().parents[1] / "models"

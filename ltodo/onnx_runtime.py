@@ -9,7 +9,9 @@ on this machine, and a serving image then needs no torch (and no CUDA libraries)
 settings inference needs (``config``, JSON), so a file exported from other weights than the ones
 in use is refused instead of silently serving old numbers.
 
-``runtime`` names where a network runs: ``onnx`` (the default of the services) or ``torch``.
+``runtime`` names where a network runs: ``onnx`` or ``torch`` (the default of the library loaders
+and the services: the benchmarks and the recorded replays were measured so). torch is the
+``train`` extra of the package; nothing on the onnx path imports it (``tests/test_torch_free.py``).
 """
 
 from __future__ import annotations
@@ -28,6 +30,16 @@ def check_runtime(runtime: str) -> str:
     """``runtime`` if it is one of :data:`RUNTIMES`, else ValueError."""
     if runtime not in RUNTIMES:
         raise ValueError(f"unknown runtime {runtime!r}; expected one of {', '.join(RUNTIMES)}")
+    return runtime
+
+
+def require_runtime(runtime: str) -> str:
+    """:func:`check_runtime`, and for ``torch`` that torch is installed: else the ImportError of
+    :mod:`ltodo.torch_import`, which names the ``train`` extra. A service checks this at its start,
+    so a serving image without torch configured for runtime torch fails there and says why, not at
+    its first request."""
+    if check_runtime(runtime) == "torch":
+        import ltodo.torch_import  # noqa: F401  (raises the ImportError that says what to do)
     return runtime
 
 

@@ -1,7 +1,7 @@
 """What every trainer of the project shares: the progress bar and the resumable checkpoint.
 
 The tracer (:mod:`ltodo.perception.train`), the endpoint detector
-(:mod:`ltodo.perception.endpoint_model`) and the over/under classifier
+(:mod:`ltodo.perception.endpoint_train`) and the over/under classifier
 (:mod:`ltodo.topology.train_classifier`) all train a small network step by step from a per-step
 random stream, so a run that resumes from its checkpoint ends with the same weights as one that
 never stopped; the checkpoint therefore holds the model, the optimiser, the schedule, the step,
@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import torch
+from ltodo.torch_import import torch
 
 
 def progress_bar(done: int, total: int, t0: float, extra: str) -> None:

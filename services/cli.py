@@ -507,12 +507,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] and argv[0] in DELEGATED:  # own parsers, including their -h
-        return run_delegated(argv[0], argv[1:])
-    args = build_parser().parse_args(argv)
-    if getattr(args, "listen", "unset") is None:
-        args.listen = [f"tcp/127.0.0.1:{port_default()}"]
-    return args.func(args)
+    try:
+        if argv[:1] and argv[0] in DELEGATED:  # own parsers, including their -h
+            return run_delegated(argv[0], argv[1:])
+        args = build_parser().parse_args(argv)
+        if getattr(args, "listen", "unset") is None:
+            args.listen = [f"tcp/127.0.0.1:{port_default()}"]
+        return args.func(args)
+    except ImportError as exc:
+        # torch is the `train` extra: training, export and runtime torch say so (ltodo.torch_import)
+        # in one line, not in a traceback
+        if exc.name != "torch":
+            raise
+        print(f"ltodo: {exc}", file=sys.stderr)
+        return 2
 
 
 def port_default() -> int:

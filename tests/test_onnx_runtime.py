@@ -45,7 +45,7 @@ def test_tracer_outputs_agree() -> None:
     rgb = render(7, SynthParams(width=516, height=386)).rgb
     from ltodo.perception.learned import image_features
 
-    feats = image_features(rgb).numpy()
+    feats = image_features(rgb)
     hist = np.array([[200.0, 200.0], [210.0, 200.0], [220.0, 201.0], [230.0, 203.0]])
     a, _ = t._step(feats, hist[-1], 0.1, hist)
     b, _ = o._step(feats, hist[-1], 0.1, hist)
@@ -57,7 +57,7 @@ def test_endpoint_heatmaps_agree() -> None:
     rgb = render(3, SynthParams(width=516, height=386)).rgb
     ht, ho = t.heatmaps(rgb), o.heatmaps(rgb)
     assert ht.shape == ho.shape
-    assert float((ht - ho).abs().max()) <= PROB_TOL
+    assert float(np.abs(ht - ho).max()) <= PROB_TOL
 
 
 def test_classifier_logits_agree() -> None:

@@ -41,6 +41,12 @@ STEP_LIMIT. The appendix's failure modes, and what each step does about them:
 
 The first points come from the analytic tracer (``init_steps`` steps), which fixes the direction.
 
+The network runs on onnxruntime (``runtime="onnx"``: its export, ``models/tracer/tracer.onnx``)
+or in torch (``runtime="torch"``, the default here: the weights themselves). Everything torch
+(the U-Net, the batched crops training cuts, loading the weights) is in
+:mod:`ltodo.perception.tracer_net`, imported only on the torch path, so tracing on onnx needs no
+torch installed.
+
 Example, with the shipped weights, from one end of a procedural cable to the other:
 
 >>> from ltodo.perception.learned import LearnedTracer
@@ -58,13 +64,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import nn
-from torch.nn import functional as F
 
 from ltodo.image_ops import bilinear, rotated_grid
 from ltodo.onnx_runtime import OnnxModel, check_runtime, choose_runtime, load_exported
@@ -80,6 +84,11 @@ from ltodo.perception.trace import (
     resample,
     retrace_start,
 )
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from ltodo.perception.tracer_net import CropNet
 
 
 @dataclass(frozen=True)
@@ -112,139 +121,31 @@ class LearnedParams:
     max_repairs: int = 2  # skipped loops put back per trace (0: off)
     repair_tries: int = 4  # second-best peaks on uncovered cable followed per repair
     repair_steps: int = 60  # steps a detour may take before it must rejoin the trace
-    threads: int = 1  # torch threads while tracing: one small crop per step gains nothing from more
+    threads: int = 1  # network threads while tracing: one small crop per step gains nothing from more
     min_length: float = 200.0  # a trace ending at an endpoint sooner tries the start's other ways out
 
 
-def _block(cin: int, cout: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, padding=1),
-        nn.ReLU(inplace=True),
-        nn.Conv2d(cout, cout, 3, padding=1),
-        nn.ReLU(inplace=True),
-    )
-
-
-class TinyUNet(nn.Module):
-    """Three-level U-Net: ``base``, 2x, 4x channels; one logit per input pixel."""
-
-    def __init__(self, cin: int = 3, base: int = 12) -> None:
-        super().__init__()
-        self.e1 = _block(cin, base)
-        self.e2 = _block(base, base * 2)
-        self.e3 = nn.Sequential(
-            nn.Conv2d(base * 2, base * 4, 3, padding=1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(base * 4, base * 4, 3, padding=2, dilation=2),
-            nn.ReLU(inplace=True),
-        )
-        self.d2 = _block(base * 6, base * 2)
-        self.d1 = nn.Sequential(nn.Conv2d(base * 3, base, 3, padding=1), nn.ReLU(inplace=True))
-        self.out = nn.Conv2d(base, 1, 1)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        a = self.e1(x)
-        b = self.e2(F.max_pool2d(a, 2))
-        c = self.e3(F.max_pool2d(b, 2))
-        d = self.d2(torch.cat([F.interpolate(c, scale_factor=2.0), b], 1))
-        e = self.d1(torch.cat([F.interpolate(d, scale_factor=2.0), a], 1))
-        return self.out(e)[:, 0]
-
-
-def image_features(rgb: np.ndarray, dist: np.ndarray | None = None) -> torch.Tensor:
+def image_features(rgb: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
     """(2, H, W) float32: grey level in 0..1 and colour distance from the table / 100 (clipped at 1.5).
 
-    ``dist``: a precomputed :func:`~ltodo.perception.mask.colour_distance` of ``rgb``."""
+    ``dist``: a precomputed :func:`~ltodo.perception.mask.colour_distance` of ``rgb``. numpy, so
+    tracing needs no torch; training wraps it in a tensor (``torch.from_numpy``, the same numbers)."""
     rgb = check_rgb(rgb)
     grey = (rgb[..., 0].astype(np.float32) + rgb[..., 1] + rgb[..., 2]) / (3 * 255.0)  # not .mean(-1): slow
     dist = colour_distance(rgb) if dist is None else dist
-    return torch.from_numpy(np.stack([grey, np.clip(dist / 100.0, 0.0, 1.5)]).astype(np.float32))
-
-
-def crop_grid(
-    cfg: TracerConfig,
-    centres: torch.Tensor,
-    angles: torch.Tensor,
-    hw: tuple[int, int],
-    flip: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sampling grids (B, S, S, 2) normalised for ``grid_sample``, and image pixels (B, S, S, 2).
-
-    Crop pixel (row i, col j) sits at ``centre + R(angle) @ ((j - c), (i - c)) * scale``."""
-    s = cfg.crop_px
-    c = (s - 1) / 2.0
-    j = (torch.arange(s, dtype=torch.float32) - c) * cfg.crop_scale
-    v, u = torch.meshgrid(j, j, indexing="ij")  # v rows (crop y), u cols (crop x)
-    u, v = u[None], v[None]
-    if flip is not None:
-        v = v * torch.where(flip, -1.0, 1.0)[:, None, None]
-    ca, sa = torch.cos(angles)[:, None, None], torch.sin(angles)[:, None, None]
-    x = centres[:, 0, None, None] + ca * u - sa * v
-    y = centres[:, 1, None, None] + sa * u + ca * v
-    h, w = hw
-    grid = torch.stack([(2 * x + 1) / w - 1, (2 * y + 1) / h - 1], -1)
-    return grid, torch.stack([x, y], -1)
-
-
-def to_crop(
-    cfg: TracerConfig,
-    pts: torch.Tensor,
-    centres: torch.Tensor,
-    angles: torch.Tensor,
-    flip: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """Image pixels (B, K, 2) to crop pixels (col, row) of the crops of :func:`crop_grid`."""
-    d = pts - centres[:, None, :]
-    ca, sa = torch.cos(angles)[:, None], torch.sin(angles)[:, None]
-    u = (ca * d[..., 0] + sa * d[..., 1]) / cfg.crop_scale
-    v = (-sa * d[..., 0] + ca * d[..., 1]) / cfg.crop_scale
-    if flip is not None:
-        v = v * torch.where(flip, -1.0, 1.0)[:, None]
-    c = (cfg.crop_px - 1) / 2.0
-    return torch.stack([u + c, v + c], -1)
-
-
-def draw_history(cfg: TracerConfig, hist_crop: torch.Tensor) -> torch.Tensor:
-    """(B, S, S) trace channel from history points in crop pixels (B, K, 2), oldest first."""
-    s = cfg.crop_px
-    g = torch.arange(s, dtype=torch.float32)
-    yy, xx = torch.meshgrid(g, g, indexing="ij")
-    pix = torch.stack([xx, yy], -1).reshape(1, 1, -1, 2)  # (1, 1, P, 2)
-    a, b = hist_crop[:, :-1, None, :], hist_crop[:, 1:, None, :]  # (B, K-1, 1, 2)
-    ab = b - a
-    t = (((pix - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-6)).clamp(0, 1)
-    dist = (pix - (a + t[..., None] * ab)).norm(dim=-1)  # (B, K-1, P)
-    k = hist_crop.shape[1] - 1
-    inten = torch.linspace(0.5, 1.0, k)[None, :, None]
-    val = (inten * (dist < 1.5)).amax(1)
-    return val.reshape(-1, s, s)
-
-
-def make_input(
-    cfg: TracerConfig,
-    feats: torch.Tensor,
-    centres: torch.Tensor,
-    angles: torch.Tensor,
-    hist: torch.Tensor,
-    flip: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """(B, 3, S, S) network input. ``feats`` (2, H, W) or (B, 2, H, W); ``hist`` (B, K, 2) image px."""
-    if feats.ndim == 3:
-        feats = feats[None].expand(len(centres), -1, -1, -1)
-    grid, _ = crop_grid(cfg, centres, angles, feats.shape[-2:], flip)
-    img = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    trace = draw_history(cfg, to_crop(cfg, hist, centres, angles, flip))
-    return torch.cat([img, trace[:, None]], 1)
+    return np.stack([grey, np.clip(dist / 100.0, 0.0, 1.5)]).astype(np.float32)
 
 
 class LearnedTracer:
-    """Autoregressive tracing with :class:`TinyUNet`; initialised by the analytic tracer."""
+    """Autoregressive tracing with :class:`~ltodo.perception.tracer_net.TinyUNet`; initialised by
+    the analytic tracer. ``model`` (a torch network, runtime torch) or ``onnx`` (its export, runtime
+    onnx: no torch imported at all)."""
 
     name = "learned"
 
     def __init__(
         self,
-        model: TinyUNet | None,
+        model: nn.Module | None,
         cfg: TracerConfig,
         params: LearnedParams | None = None,
         onnx: OnnxModel | None = None,
@@ -254,63 +155,41 @@ class LearnedTracer:
         self.cfg = cfg
         self.p = params or LearnedParams()
         self._uv: tuple[np.ndarray, np.ndarray] | None = None
-        self._frozen: torch.jit.ScriptModule | None = None
+        self._torch_net: CropNet | None = None  # the network's call on the torch runtime
+        if self.model is not None:
+            from ltodo.perception.tracer_net import CropNet
 
-    def _one_crop_net(self):
-        """The network for one 1 x 3 x S x S crop: traced and frozen on first use (the same
-        numbers as the module; about a tenth less per-call overhead, which is most of a call at
-        this size). Weights changed after the first trace are not seen (make a new tracer); a model
-        switched back to training mode is used as it is."""
-        if self.model.training:
-            return self.model
-        if self._frozen is None:
-            example = torch.zeros(1, 3, self.cfg.crop_px, self.cfg.crop_px)
-            with torch.inference_mode(False), torch.no_grad():
-                self._frozen = torch.jit.freeze(torch.jit.trace(self.model, example))
-        return self._frozen
+            self._torch_net = CropNet(self.model, cfg.crop_px)
 
     @classmethod
     def load(
         cls, path: str | Path, params: LearnedParams | None = None, runtime: str = "torch"
     ) -> LearnedTracer:
         """Load weights written by :func:`ltodo.perception.train.train`; ``runtime`` ``onnx``: the
-        network exported from them (``tracer.onnx`` beside them, :mod:`ltodo.onnx_runtime`)."""
+        network exported from them (``tracer.onnx`` beside them, :mod:`ltodo.onnx_runtime`), with
+        no torch; ``torch`` needs torch (the ``train`` extra; ImportError saying so without it)."""
         if check_runtime(runtime) == "onnx":
             net = load_exported(path, "ltodo-tracer", (params or LearnedParams()).threads)
             return cls(None, TracerConfig(**net.config), params, onnx=net)
-        ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-        cfg = TracerConfig(**ckpt["config"])
-        model = TinyUNet(3, cfg.base)
-        model.load_state_dict(ckpt["model"])
+        from ltodo.perception.tracer_net import load_weights
+
+        model, cfg = load_weights(path)
         return cls(model, cfg, params)
 
     def save(self, path: str | Path) -> None:
+        """The torch weights and the config (:func:`~ltodo.perception.tracer_net.save_weights`)."""
         if self.model is None:
             raise ValueError("an exported (onnx) tracer has no torch weights to save")
-        torch.save({"config": asdict(self.cfg), "model": self.model.state_dict()}, Path(path))
+        from ltodo.perception.tracer_net import save_weights
 
-    @torch.no_grad()
-    def heatmap(
-        self, feats: torch.Tensor, centres: np.ndarray, angles: np.ndarray, hist: np.ndarray
-    ) -> np.ndarray:
-        """(B, S, S) probabilities for a batch of crops (several traces can step together)."""
-        x = make_input(
-            self.cfg,
-            feats,
-            torch.as_tensor(centres, dtype=torch.float32),
-            torch.as_tensor(angles, dtype=torch.float32),
-            torch.as_tensor(hist, dtype=torch.float32),
-        )
-        if self.onnx is not None:
-            return self.onnx(x.numpy())
-        return torch.sigmoid(self.model(x)).numpy()
+        save_weights(path, self.model, self.cfg)
 
     def crop_input(self, feats: np.ndarray, at: np.ndarray, ang: float, hist: np.ndarray):
         """One crop's network input (3, S, S) and the image pixel (S, S, 2) under each crop pixel.
 
-        The same numbers as :func:`make_input` (a test checks), in plain numpy: for one small crop
-        per step, torch's per-call overhead (meshgrid, grid_sample set-up) costs more than the
-        arithmetic."""
+        The same numbers as :func:`~ltodo.perception.tracer_net.make_input` (a test checks), in
+        plain numpy: for one small crop per step, torch's per-call overhead (meshgrid, grid_sample
+        set-up) costs more than the arithmetic, and the onnx runtime needs no torch at all."""
         cfg = self.cfg
         s = cfg.crop_px
         if self._uv is None:
@@ -353,8 +232,7 @@ class LearnedTracer:
         inp, pix = self.crop_input(feats, at, ang, hist)
         if self.onnx is not None:
             return self.onnx(inp[None])[0], pix
-        with torch.inference_mode():
-            return torch.sigmoid(self._one_crop_net()(torch.from_numpy(inp)[None]))[0].numpy(), pix
+        return self._torch_net(inp), pix
 
     def _fallback_step(
         self, mask: np.ndarray, arr: np.ndarray, width: float, match: ColourMatch
@@ -384,15 +262,19 @@ class LearnedTracer:
         endpoints=None,
         max_steps: int | None = None,
         mask: np.ndarray | None = None,
-        feats: torch.Tensor | None = None,
+        feats: np.ndarray | None = None,
     ) -> TraceResult:
-        """Trace from ``start`` (x, y). Raises ValueError when ``start`` is not on a cable."""
-        threads = torch.get_num_threads()
-        torch.set_num_threads(self.p.threads)
-        try:
+        """Trace from ``start`` (x, y). Raises ValueError when ``start`` is not on a cable.
+
+        ``mask``, ``feats``: the image's cable mask and :func:`image_features`, when already
+        computed (one image, several traces). On the torch runtime torch runs ``params.threads``
+        threads meanwhile; onnxruntime's session was made with that many."""
+        if self._torch_net is None:
             return self._trace(rgb, start, endpoints, max_steps, mask, feats)
-        finally:
-            torch.set_num_threads(threads)
+        from ltodo.perception.tracer_net import torch_threads
+
+        with torch_threads(self.p.threads):
+            return self._trace(rgb, start, endpoints, max_steps, mask, feats)
 
     def _trace(self, rgb, start, endpoints, max_steps, mask, feats) -> TraceResult:
         p, cfg = self.p, self.cfg
@@ -401,7 +283,7 @@ class LearnedTracer:
             dist = colour_distance(rgb)
             mask = cable_mask(rgb, dist=dist) if mask is None else mask
             feats = image_features(rgb, dist) if feats is None else feats
-        fnp = feats.numpy() if isinstance(feats, torch.Tensor) else np.asarray(feats, dtype=np.float32)
+        fnp = np.asarray(feats, dtype=np.float32)
         limit = max_steps or p.max_steps
         start = np.asarray(start, dtype=np.float64).reshape(2)
         s0 = snap(mask, start, p.snap_radius)
@@ -771,72 +653,3 @@ class _Ctx:
     ends: np.ndarray | None  # given endpoints
     first: int  # path index of the first learned step
     foreign: np.ndarray | None = None  # per given end: plainly another cable's (never stops the trace)
-
-
-def reference_net() -> nn.Module:
-    """Untrained U-Net with a ResNet-34 encoder (the reference's size), for timing only.
-
-    Encoder: 7x7 stem (64), max-pool, BasicBlock stages [3, 4, 6, 3] with 64/128/256/512 channels;
-    decoder: five upsampling stages of 256/128/64/32/16 channels with skip connections, 1 output."""
-
-    class Basic(nn.Module):
-        def __init__(self, cin: int, cout: int, stride: int) -> None:
-            super().__init__()
-            self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-            self.b1 = nn.BatchNorm2d(cout)
-            self.c2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-            self.b2 = nn.BatchNorm2d(cout)
-            self.down = None
-            if stride != 1 or cin != cout:
-                self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
-
-        def forward(self, x):
-            y = self.b2(self.c2(F.relu(self.b1(self.c1(x)))))
-            return F.relu(y + (x if self.down is None else self.down(x)))
-
-    class Ref(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU())
-            chans, blocks = [64, 128, 256, 512], [3, 4, 6, 3]
-            layers, cin = [], 64
-            for i, (c, n) in enumerate(zip(chans, blocks, strict=True)):
-                stage = [Basic(cin, c, 1 if i == 0 else 2)] + [Basic(c, c, 1) for _ in range(n - 1)]
-                layers.append(nn.Sequential(*stage))
-                cin = c
-            self.layers = nn.ModuleList(layers)
-            skips = [256, 128, 64, 64, 0]
-            dec, cin = [], 512
-            for c, sk in zip([256, 128, 64, 32, 16], skips, strict=True):
-                dec.append(
-                    nn.Sequential(
-                        nn.Conv2d(cin + sk, c, 3, 1, 1, bias=False),
-                        nn.BatchNorm2d(c),
-                        nn.ReLU(),
-                        nn.Conv2d(c, c, 3, 1, 1, bias=False),
-                        nn.BatchNorm2d(c),
-                        nn.ReLU(),
-                    )
-                )
-                cin = c
-            self.dec = nn.ModuleList(dec)
-            self.head = nn.Conv2d(16, 1, 3, 1, 1)
-
-        def forward(self, x):
-            feats = []
-            x0 = self.stem(x)  # /2
-            feats.append(x0)
-            x = F.max_pool2d(x0, 3, 2, 1)  # /4
-            for i, layer in enumerate(self.layers):
-                x = layer(x)
-                if i < 3:
-                    feats.append(x)
-            skips = [feats[3], feats[2], feats[1], feats[0], None]
-            for block, sk in zip(self.dec, skips, strict=True):
-                x = F.interpolate(x, scale_factor=2.0)
-                if sk is not None:
-                    x = torch.cat([x, sk], 1)
-                x = block(x)
-            return self.head(x)
-
-    return Ref().eval()

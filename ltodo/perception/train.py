@@ -33,18 +33,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
-from torch.nn import functional as F
 
-from ltodo.perception.learned import (
-    LearnedTracer,
-    TinyUNet,
-    TracerConfig,
-    image_features,
-    make_input,
-    to_crop,
-)
+from ltodo.perception.learned import LearnedTracer, TracerConfig, image_features
 from ltodo.perception.trace import arc_length, resample
+from ltodo.perception.tracer_net import TinyUNet, make_input, to_crop
+from ltodo.torch_import import F, torch
 from ltodo.training import Resumable
 
 
@@ -79,7 +72,7 @@ class _Pool:
     def __init__(self, images: list[TrainImage]) -> None:
         if not images:
             raise ValueError("no training images")
-        self.feats = [image_features(im.rgb) for im in images]
+        self.feats = [torch.from_numpy(image_features(im.rgb)) for im in images]
         self.cables: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         for i, im in enumerate(images):
             dense_all = [resample(np.asarray(c, dtype=np.float64), 1.0) for c in im.cables if len(c) >= 2]
@@ -280,7 +273,7 @@ Written by `{metrics.get("command", "ltodo train tracer")}`; reproduce with the 
 (seeded: same data, same batches, same weights on the same torch build).
 
 ## Model
-`ltodo.perception.learned.TinyUNet`: a three-level U-Net ({cfg["base"]}/{2 * cfg["base"]}/{4 * cfg["base"]}
+`ltodo.perception.tracer_net.TinyUNet`: a three-level U-Net ({cfg["base"]}/{2 * cfg["base"]}/{4 * cfg["base"]}
 channels, one dilated conv at the bottom), {metrics["parameters"]} parameters, {size / 1024:.0f} KiB.
 Input: a {cfg["crop_px"]} x {cfg["crop_px"]} crop at {cfg["crop_scale"]} image px per crop px, rotated to the
 heading, with 3 channels (grey, colour distance from the table, last {cfg["history"]} trace points drawn

@@ -13,10 +13,11 @@ Design (handloom-notes section 3, made small for CPU):
   coloured cables cross the top one's colour at the crossing is the strongest cue (grey alone can
   make two colours alike). The model is thus asked "is the strand drawn in channel 1 the top one
   at the marked point?".
-* **Model** (:class:`OverUnderNet`): three conv3x3-BN-ReLU-maxpool blocks (16, 32, 64 channels),
-  global average pooling, one linear logit. About 25 k parameters. Which strand is on top does not
-  change when the crop is mirrored across or along the strand, so :func:`symmetric_logits` averages
-  the logit over those four flips (training sees them as augmentation).
+* **Model** (:class:`~ltodo.topology.classifier_net.OverUnderNet`): three conv3x3-BN-ReLU-maxpool
+  blocks (16, 32, 64 channels), global average pooling, one linear logit. About 25 k parameters.
+  Which strand is on top does not change when the crop is mirrored across or along the strand, so
+  :func:`~ltodo.topology.classifier_net.symmetric_logits` averages the logit over those four flips
+  (training sees them as augmentation).
 * **Output**: ``p_over = sigmoid(logit / temperature)``, with the temperature fitted on held-out
   data (:func:`ltodo.topology.calibration.fit_temperature`) so the crossing correction gets
   calibrated probabilities.
@@ -26,23 +27,30 @@ Weights are saved with :meth:`CnnClassifier.save` (state dict, net shape, temper
 parameters in one ``torch.save`` file). :mod:`ltodo.topology.train_classifier` trains them on the
 simulator's and the procedural renderer's ground-truth crossings (``ltodo train classifier``);
 the shipped weights are ``models/classifier/classifier.pt`` (:data:`DEFAULT_WEIGHTS`).
+
+The network runs on onnxruntime (``runtime="onnx"``: its export, ``classifier.onnx`` beside the
+weights) or in torch (``runtime="torch"``, the default here); the crops are numpy either way. The
+network, torch inference and loading are in :mod:`ltodo.topology.classifier_net`, imported only on
+the torch path, so classifying on onnx needs no torch installed.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import torch
-from torch import nn
 
 from ltodo.image_ops import bilinear, rotated_grid
 from ltodo.onnx_runtime import OnnxModel, check_runtime, choose_runtime, load_exported
 from ltodo.topology.trace_crossings import TraceVisit
+
+if TYPE_CHECKING:
+    from ltodo.topology.classifier_net import OverUnderNet
 
 _SQUARE3 = np.ones((3, 3), np.uint8)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "classifier" / "classifier.pt"
@@ -149,41 +157,10 @@ def visit_crops(
     return out
 
 
-class OverUnderNet(nn.Module):
-    """Three conv blocks, global average pooling, one logit (positive: this visit is over)."""
-
-    def __init__(self, width: int = 16, in_channels: int = 6) -> None:
-        super().__init__()
-        self.width, self.in_channels = width, in_channels
-        layers: list[nn.Module] = []
-        cin = in_channels
-        for cout in (width, 2 * width, 4 * width):
-            layers += [
-                nn.Conv2d(cin, cout, 3, padding=1, bias=False),
-                nn.BatchNorm2d(cout),
-                nn.ReLU(),
-                nn.MaxPool2d(2),
-            ]
-            cin = cout
-        self.features = nn.Sequential(*layers)
-        self.head = nn.Linear(cin, 1)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, S, S)`` crops to ``(B,)`` logits."""
-        return self.head(self.features(x).mean(dim=(2, 3))).squeeze(1)
-
-
-def symmetric_logits(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
-    """The logit averaged over the crop and its mirror images across and along the strand.
-
-    Mirroring the picture in the table plane keeps which strand is on top, and so does turning it
-    by 180 degrees (the crop is only defined up to the direction of travel), so the four views are
-    equally valid; averaging them removes what is left of the net's asymmetry."""
-    return 0.25 * (net(x) + net(x.flip(-1)) + net(x.flip(-2)) + net(x.flip(-1, -2)))
-
-
 class CnnClassifier:
-    """:class:`OverUnderNet` behind the ``OverUnderClassifier`` interface, with a temperature."""
+    """:class:`~ltodo.topology.classifier_net.OverUnderNet` behind the ``OverUnderClassifier``
+    interface, with a temperature. ``net`` (a torch network, runtime torch) or ``onnx`` (its
+    export, runtime onnx: no torch imported at all)."""
 
     #: Labels come from image crops: without the image only the trace channels are left, and the
     #: answer means nothing (services refuse such requests).
@@ -220,10 +197,9 @@ class CnnClassifier:
             z = self.onnx(np.concatenate([x, x[..., ::-1], x[..., ::-1, :], x[..., ::-1, ::-1]]))
             z = z.reshape(4, len(x))
             return (np.float32(0.25) * (z[0] + z[1] + z[2] + z[3])).astype(np.float64)
-        with torch.no_grad():
-            t = torch.from_numpy(x)
-            z = symmetric_logits(self.net, t) if self.symmetric else self.net(t)
-        return z.double().numpy()
+        from ltodo.topology.classifier_net import torch_logits
+
+        return torch_logits(self.net, x, self.symmetric)
 
     def p_over(self, image: np.ndarray | None, trace: np.ndarray, visits: Sequence[TraceVisit]) -> np.ndarray:
         """Calibrated probability that each visit is over."""
@@ -231,34 +207,27 @@ class CnnClassifier:
         return 1.0 / (1.0 + np.exp(-z))
 
     def save(self, path: str | Path) -> None:
-        """Weights, net shape, temperature and crop parameters in one file."""
+        """Weights, net shape, temperature and crop parameters in one file
+        (:func:`~ltodo.topology.classifier_net.save_weights`)."""
         if self.net is None:
             raise ValueError("an exported (onnx) classifier has no torch weights to save")
-        torch.save(
-            {
-                "state_dict": self.net.state_dict(),
-                "net": {"width": self.net.width, "in_channels": self.net.in_channels},
-                "temperature": self.temperature,
-                "crop": asdict(self.crop),
-                "symmetric": self.symmetric,
-            },
-            str(path),
-        )
+        from ltodo.topology.classifier_net import save_weights
+
+        save_weights(path, self.net, self.temperature, self.crop, self.symmetric)
 
     @classmethod
     def load(cls, path: str | Path, runtime: str = "torch", threads: int = 1) -> CnnClassifier:
         """A classifier saved by :meth:`save`; raises ``FileNotFoundError`` if there are no weights.
         ``runtime`` ``onnx``: the network exported from them (``classifier.onnx`` beside them),
-        in an onnxruntime session of ``threads`` threads."""
+        in an onnxruntime session of ``threads`` threads, with no torch; ``torch`` needs torch (the
+        ``train`` extra; ImportError saying so without it)."""
         if check_runtime(runtime) == "onnx":
             net = load_exported(path, "ltodo-classifier", threads)
             cfg = net.config
             return cls(
                 None, float(cfg["temperature"]), CropParameters(**cfg["crop"]), bool(cfg["symmetric"]), net
             )
-        blob = torch.load(str(path), map_location="cpu", weights_only=True)
-        shape = blob.get("net", {"width": 16, "in_channels": 3})
-        net = OverUnderNet(int(shape["width"]), int(shape["in_channels"]))
-        net.load_state_dict(blob["state_dict"])
-        crop = CropParameters(**{"colour": False, **blob["crop"]})
-        return cls(net, float(blob["temperature"]), crop, bool(blob.get("symmetric", False)))
+        from ltodo.topology.classifier_net import load_weights
+
+        net, temperature, crop, symmetric = load_weights(path)
+        return cls(net, temperature, crop, symmetric)

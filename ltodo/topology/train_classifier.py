@@ -34,19 +34,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import torch
-from torch import nn
 
 from ltodo.topology.calibration import calibrated, expected_calibration_error, fit_temperature, sigmoid
-from ltodo.topology.classifier import (
-    CnnClassifier,
-    CropParameters,
-    OverUnderNet,
-    symmetric_logits,
-    visit_crops,
-)
+from ltodo.topology.classifier import CnnClassifier, CropParameters, visit_crops
+from ltodo.topology.classifier_net import OverUnderNet, symmetric_logits
 from ltodo.topology.correction import posterior_over
 from ltodo.topology.trace_crossings import TraceVisit, crossings_from_traces
+from ltodo.torch_import import nn, torch
 from ltodo.training import Resumable, progress_bar
 
 Strand = tuple[int, float]  # (cable, fractional index into that cable's centreline)

@@ -60,10 +60,9 @@ def scenes(args: argparse.Namespace) -> tuple[list, list]:
 
 def main(args: argparse.Namespace, argv: list[str] | None) -> int:
     """Build the crops, train, fit the temperature, write the weights and the model card."""
-    import torch
-
     from ltodo.topology.classifier import CropParameters
     from ltodo.topology.train_classifier import ClassifierTrainSettings, build_crops, train, write_model_card
+    from ltodo.torch_import import torch
 
     torch.set_num_threads(args.threads)
     t0 = time.monotonic()

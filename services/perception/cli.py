@@ -189,8 +189,9 @@ def _endpoint_parser(sub) -> None:
 
 
 def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
-    """``ltodo train endpoints``: the learned endpoint detector (``ltodo.perception.endpoint_model``)."""
+    """``ltodo train endpoints``: the learned endpoint detector (``ltodo.perception.endpoint_train``)."""
     from ltodo.perception import endpoint_model as em
+    from ltodo.perception import endpoint_train as et
 
     t0 = time.monotonic()
     images = [em.synth_image(args.seed * 100_000 + k) for k in range(args.synth)]
@@ -202,7 +203,7 @@ def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
             images += [em.from_truth(rgb, truth, tier) for rgb, truth in read_dataset(d)]
     val = [em.synth_image(10_000_000 + k) for k in range(12)]
     data_s = time.monotonic() - t0
-    st = em.EndpointTrainSettings(
+    st = et.EndpointTrainSettings(
         steps=args.steps,
         batch=args.batch,
         lr=args.lr,
@@ -210,11 +211,11 @@ def _train_endpoints(args: argparse.Namespace, argv: list[str] | None) -> int:
         threads=args.threads,
         config=em.EndpointConfig(base=args.base),
     )
-    metrics = em.train(images, args.out, st, val_images=val)
+    metrics = et.train(images, args.out, st, val_images=val)
     metrics["data_seconds"] = round(data_s, 1)
     metrics["command"] = "ltodo train " + " ".join(argv or sys.argv[1:])
     (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    em.write_model_card(Path(args.out), metrics)
+    et.write_model_card(Path(args.out), metrics)
     print(json.dumps(metrics["validation"]))
     return 0
 

@@ -13,7 +13,7 @@ import logging
 
 import numpy as np
 
-from ltodo.onnx_runtime import check_runtime
+from ltodo.onnx_runtime import require_runtime
 from ltodo.perception.pipeline import StartOffCable, trace_image
 from ltodo.perception.trace import Termination
 from ltodo_msgs import camera_pb2, common_pb2, trace_pb2
@@ -44,7 +44,8 @@ class PerceptionConfig(RuntimeConfig):
     max_steps: int = setting(400, "default step cap of a trace, steps")
     # torch by default: onnxruntime's outputs differ by ~3e-7, and the tracer's argmax on a
     # saturated heatmap turns that into traces that drift (see tests/test_onnx_runtime.py); onnx
-    # becomes the default once `ltodo bench tracing` has measured it no worse
+    # becomes the default once `ltodo bench tracing` has measured it no worse. A serving image
+    # without torch (the package without its `train` extra) must set runtime onnx.
     runtime: str = setting(
         "torch", "where the networks run: torch (the weights) | onnx (models/*/*.onnx, `ltodo export onnx`)"
     )
@@ -149,7 +150,7 @@ class Perception(Service):
         cfg = ctx.cfg
         if cfg.tracer not in KINDS:
             raise ValueError(f"tracer must be analytic or learned, got {cfg.tracer!r}")
-        check_runtime(cfg.runtime)
+        require_runtime(cfg.runtime)  # runtime torch without torch installed: refused here, saying why
         ctx.details["tracer"] = cfg.tracer
         ctx.queryable("ltodo/perception/trace", lambda req: handle(cfg, req))
 

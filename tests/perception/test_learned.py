@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from ltodo.perception.learned import (
-    LearnedTracer,
-    TinyUNet,
-    TracerConfig,
-    crop_grid,
-    image_features,
-    make_input,
-    to_crop,
-)
+from ltodo.perception.learned import LearnedTracer, TracerConfig, image_features
 from ltodo.perception.trace import Termination
+from ltodo.perception.tracer_net import TinyUNet, crop_grid, make_input, to_crop
 from ltodo.perception.train import TrainImage, TrainSettings, make_batch, train
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "tracer" / "tracer.pt"
@@ -111,7 +104,7 @@ def test_numpy_crop_equals_torch_input(scene):
             torch.tensor([ang], dtype=torch.float32),
             torch.tensor(hist[None], dtype=torch.float32),
         )[0].numpy()
-        got, pix = tracer.crop_input(feats.numpy(), at, ang, hist)
+        got, pix = tracer.crop_input(feats, at, ang, hist)
         assert got.shape == ref.shape == (3, cfg.crop_px, cfg.crop_px)
         assert np.abs(got[:2] - ref[:2]).max() < 1e-4
         assert (got[2] != ref[2]).mean() < 0.01  # line rasterisation: at most a rounding pixel

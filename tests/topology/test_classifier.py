@@ -8,14 +8,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from ltodo.topology.cable_state import analyze_traces  # noqa: E402
-from ltodo.topology.classifier import (  # noqa: E402
-    CnnClassifier,
-    CropParameters,
-    OverUnderNet,
-    folded_angle,
-    symmetric_logits,
-    visit_crops,
-)
+from ltodo.topology.classifier import CnnClassifier, CropParameters, folded_angle, visit_crops  # noqa: E402
+from ltodo.topology.classifier_net import OverUnderNet, symmetric_logits  # noqa: E402
 from ltodo.topology.trace_crossings import crossings_from_trace  # noqa: E402
 
 X = np.array([[10.0, 10.0], [54.0, 54.0], [54.0, 10.0], [10.0, 54.0]])

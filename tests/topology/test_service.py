@@ -135,7 +135,8 @@ def test_bad_requests_get_error_replies(req, code, text):
 
 def test_classifier_weights_from_the_config(tmp_path):
     torch = pytest.importorskip("torch")
-    from ltodo.topology.classifier import CnnClassifier, OverUnderNet
+    from ltodo.topology.classifier import CnnClassifier
+    from ltodo.topology.classifier_net import OverUnderNet
     from services.topology.service import TopologyConfig
 
     torch.manual_seed(0)
