@@ -175,6 +175,46 @@ def test_two_replicas_over_a_router_each_do_half_and_one_stopping_loses_nothing(
             bus.close()
 
 
+class StuckWorker(Worker):
+    """A replica that takes every query and answers none until released: alive, token and all,
+    but past any timeout (a replica on a host that was cut off looks the same to a querier)."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def answer(self, req: common_pb2.KeyValue) -> common_pb2.KeyValue:
+        self.done += 1
+        self.release.wait(30)
+        return common_pb2.KeyValue(key=self.instance, value=req.value)
+
+
+def test_a_replica_stuck_past_the_timeout_is_no_reply_and_the_query_goes_to_another(router, work_registry):
+    """Zenoh ends such a query with its own "Timeout" error reply; that is no answer, so the bus
+    raises NoReply and the balanced querier retries elsewhere (an error reply would not be)."""
+    buses = [ZenohBus.open("client", [router], []) for _ in range(3)]
+    stuck, well = StuckWorker(), Worker()
+    try:
+        start(stuck, RuntimeConfig(instance="worker-a", tap=False), buses[0], work_registry)
+        start(well, RuntimeConfig(instance="worker-b", tap=False), buses[1], work_registry)
+        q = balanced(buses[2], KEY, "worker")
+        deadline = time.monotonic() + 10
+        while len(q.instances(fresh=True)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert q.instances() == ["worker-a", "worker-b"]
+        kv = common_pb2.KeyValue
+        with pytest.raises(NoReply):
+            buses[2].query(replica_key(KEY, "worker-a"), kv(), kv, timeout=0.5)
+        replies = [q.query(kv(value=str(i)), kv, timeout=1.0) for i in range(4)]
+        assert [r.key for r in replies] == ["worker-b"] * 4
+        assert [r.value for r in replies] == ["0", "1", "2", "3"]
+        assert q.retried == 1 and q.answered == {"worker-b": 4}, "tried once, then left out"
+        assert stuck.done == 1 and well.done == 4, "the second query waits behind the first, unanswered"
+    finally:
+        stuck.release.set()
+        for bus in buses:
+            bus.close()
+
+
 @pytest.mark.slow
 def test_a_perception_replica_killed_under_load_loses_no_request(tmp_path):
     """Two real perception processes (``ltodo up --scale perception=2``), trace requests two at a

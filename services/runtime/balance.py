@@ -12,7 +12,8 @@ one replica of its choosing with :class:`BalancedQuerier`:
   concurrent queries spread and a slow replica gets fewer;
 - the replicas are the live liveliness tokens, asked again every ``refresh`` seconds and at once
   after a failure; a replica whose token is gone is skipped;
-- when the chosen replica gives no answer (it died, or its token vanished while it held the query),
+- when the chosen replica gives no answer (it died, its token vanished while it held the query,
+  or it did not answer within the timeout: stuck, or on a host that was cut off from the mesh),
   the query goes to another live replica, so a request is answered once, by one replica, and the
   silent one is left out for ``refresh`` seconds (unless no other is left); an error *reply* is
   an answer and is not retried (the replica did the work and refused). A replica that is only

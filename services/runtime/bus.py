@@ -250,10 +250,11 @@ class Bus(ABC):
         timeout: float = 5.0,
         all_replies: bool = False,
     ) -> list[Message]:
-        """Send a query; return decoded replies (one, unless ``all_replies``).
+        """Send a query; return decoded replies (one, unless ``all_replies``: those that came
+        within ``timeout``).
 
-        Raises :class:`BusError` when no reply arrives in ``timeout`` seconds or a reply is an
-        error."""
+        Raises :class:`NoReply` when no reply arrives in ``timeout`` seconds (nobody matched, or
+        nobody answered in time) and :class:`BusError` when a reply is an error."""
 
     @abstractmethod
     def liveliness_token(self, key: str) -> None:
@@ -321,6 +322,13 @@ class _Worker:
 
 
 USER_ENV, PASSWORD_ENV = "LTODO_ZENOH_USER", "LTODO_ZENOH_PASSWORD"
+
+#: The error reply Zenoh itself delivers when a query's timeout expires while a queryable that
+#: matched has not answered (a replica on a host that was cut off, or one stuck past the timeout).
+#: It is no answer, so :meth:`ZenohBus.query` raises :class:`NoReply` for it, as for no queryable
+#: at all, and a balanced querier tries another replica. Our own error replies never read so:
+#: they are ``"<ExceptionType>: <message>"`` or a decoding error naming the type.
+ZENOH_TIMEOUT = b"Timeout"
 
 
 def zenoh_config(mode: str, connect: list[str], listen: list[str], env: dict[str, str] | None = None) -> Any:
@@ -487,7 +495,10 @@ class ZenohBus(Bus):
         replies = []
         for reply in self.session.get(key, **kwargs):
             if reply.ok is None:
-                raise BusError(f"error reply on {key}: {reply.err.payload.to_bytes().decode()}")
+                text = reply.err.payload.to_bytes()
+                if text == ZENOH_TIMEOUT:  # nobody answered in time: no reply, not a refusal
+                    break
+                raise BusError(f"error reply on {key}: {text.decode(errors='replace')}")
             try:
                 replies.append(decode(reply_type, reply.ok.payload.to_bytes()))
             except MalformedMessage as exc:
