@@ -13,9 +13,11 @@ executor. A router started with ``ltodo router --users FILE`` therefore
   gripper commands published by anybody but the executor. A dropped command gets no reply (the
   querier sees "no reply"), and nothing moves.
 
-Everything else stays allowed (status, recording, perception ...). ``ltodo up --secure`` writes a
-users file with a random password per process into its run directory (mode 0600) and starts
-everything with its own credentials; the ``operator`` user is for tools such as ``ltodo episode``.
+Everything else stays allowed (status, recording, perception ...). On several hosts, each
+host's router logs in to the others as :data:`ROUTER_USER`, which the rules leave alone: each
+router already filtered what its own clients sent (:mod:`services.router`). ``ltodo up --secure``
+writes a users file with a random password per process into its run directory (mode 0600) and
+starts everything with its own credentials; the ``operator`` user is for tools such as ``ltodo episode``.
 For links that leave the machine, add TLS as the README describes (Zenoh's ``tls/`` endpoints with
 a certificate per host); access control then can also match certificate names.
 """
@@ -31,6 +33,9 @@ from pathlib import Path
 COMMANDERS = ("policy", "operator")
 #: the only user that may serve commands and publish what moves the robot
 EXECUTOR_USER = "executor"
+#: the user a router logs in as to the other routers of a mesh (services.router): it relays what
+#: the other routers already filtered at their own clients' ingress, so it is denied nothing
+ROUTER_USER = "router"
 COMMAND_KEY = "ltodo/executor/command"
 MOTION_KEYS = ("ltodo/executor/setpoint", "ltodo/executor/gripper")
 
@@ -76,8 +81,8 @@ def write_users(path: Path, names: Iterable[str]) -> dict[str, str]:
 def access_control(users: Iterable[str]) -> dict:
     """Zenoh ``access_control`` settings for the router (see the module's docstring)."""
     users = sorted(set(users))
-    others_command = [u for u in users if u not in COMMANDERS]
-    others_motion = [u for u in users if u != EXECUTOR_USER]
+    others_command = [u for u in users if u not in (*COMMANDERS, ROUTER_USER)]
+    others_motion = [u for u in users if u not in (EXECUTOR_USER, ROUTER_USER)]
     rules, subjects, policies = [], [], []
 
     def deny(rule_id: str, messages: list[str], keys: Iterable[str], who: list[str]) -> None:

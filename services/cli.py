@@ -69,7 +69,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     from services.access import AccessError
 
     try:
-        return run_router(args.listen, users=Path(args.users) if args.users else None)
+        return run_router(args.listen, args.connect, users=Path(args.users) if args.users else None)
     except AccessError as exc:
         print(f"ltodo router: {exc}", file=sys.stderr)
         return 2
@@ -533,6 +533,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a Zenoh router")
     p.add_argument("--listen", action="append", default=None)
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another host's router to connect to (repeatable): the routers of several hosts form a "
+        "mesh; with --users this router logs in to them as the file's 'router' user",
+    )
     p.add_argument(
         "--users",
         default=None,

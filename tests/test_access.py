@@ -3,6 +3,7 @@ and password authentication and access control at the router)."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -34,6 +35,29 @@ def test_the_rules_deny_commands_and_motion_to_everybody_else():
     assert users[by_rule["command-query"]] == ["executor", "perception", "recorder"]
     assert users[by_rule["motion-put"]] == ["operator", "perception", "policy", "recorder"]
     assert acl["default_permission"] == "allow" and all(r["permission"] == "deny" for r in acl["rules"])
+
+
+def test_routers_of_a_mesh_log_in_to_each_other_as_the_router_user_which_the_rules_leave_alone(tmp_path):
+    from services.cli import build_parser
+    from services.router import router_config
+
+    acl = access_control(["router", "executor", "policy", "recorder"])
+    assert all("router" not in s["usernames"] for s in acl["subjects"]), "it relays, others filter"
+    users = tmp_path / "users.txt"
+    passwords = write_users(users, ["router", "executor", "policy"])
+    conf = router_config(["tcp/0.0.0.0:7447"], ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"], users)
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]
+    assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "router"
+    assert json.loads(conf.get_json("transport/auth/usrpwd/password")) == passwords["router"]
+    alone = router_config(["tcp/127.0.0.1:7447"], [], users)  # one host: it logs in nowhere
+    assert json.loads(alone.get_json("transport/auth/usrpwd/user")) in ("", None)
+    write_users(tmp_path / "no-router.txt", ["executor", "policy"])
+    with pytest.raises(AccessError, match="add a router:<password> line"):
+        router_config(["tcp/0.0.0.0:7447"], ["tcp/10.0.0.2:7447"], tmp_path / "no-router.txt")
+    args = build_parser().parse_args(
+        ["router", "--connect", "tcp/10.0.0.2:7447", "--connect", "tcp/10.0.0.3:7447"]
+    )
+    assert args.connect == ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]
 
 
 def test_credentials_come_in_pairs():
