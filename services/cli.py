@@ -6,6 +6,7 @@ ltodo experiment inspect --tier A1|A2|A3 --trials N --seed S [--tracer T]   insp
 ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
 ltodo down               stop a stack started with `ltodo up`
 ltodo status             health of every running process
+ltodo health SERVICE [--instance I]   exit 0 when it answers READY (compose healthchecks)
 ltodo router             a Zenoh router (what `ltodo up` runs first)
 ltodo record [--out DIR] [--duration S]   record a live system to MCAP, one file per episode
 ltodo replay FILE.mcap [--speed X | --fast]   republish a recording on its original keys
@@ -592,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_episode)
 
-    p = sub.add_parser("health", help="exit 0 when a service instance answers READY (container healthchecks)")
+    p = sub.add_parser("health", help="exit 0 when a service answers READY (healthchecks)")
     p.add_argument("service", help="service name, e.g. perception")
     p.add_argument("--instance", default="*", help="instance name or key pattern (default: any)")
     p.add_argument(
