@@ -12,18 +12,28 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ltodo_msgs import motion_pb2
+from ltodo_msgs import health_pb2, motion_pb2
 from services.runtime.bus import Bus, BusError
 from services.runtime.registry import Declaration
 
 COMMAND_KEY = "ltodo/executor/command"
 SETPOINT_KEY = "ltodo/executor/setpoint"
 RESULT_KEY = "ltodo/executor/result"
+#: every executor's health queryable and liveliness token (the registry's templates, filled)
+STATUS_KEYS = "ltodo/status/executor/*"
+ALIVE_KEYS = "ltodo/alive/executor/*"
 
 DECLARATIONS = [
     Declaration(COMMAND_KEY, "querier", request="ltodo_msgs.MotionCommand", reply="ltodo_msgs.CommandAck"),
     Declaration(SETPOINT_KEY, "subscriber", message="ltodo_msgs.JointSetpoint"),
     Declaration(RESULT_KEY, "subscriber", message="ltodo_msgs.MotionResult"),
+    Declaration(
+        "ltodo/status/{service}/{instance}",
+        "querier",
+        request="ltodo_msgs.StatusRequest",
+        reply="ltodo_msgs.ServiceStatus",
+    ),
+    Declaration("ltodo/alive/{service}/{instance}", "liveliness_watch"),
 ]
 
 
@@ -58,6 +68,19 @@ class ExecutorClient:
         with self._lock:
             self._results[msg.command_id] = msg
             self._lock.notify_all()
+
+    def alive(self, timeout: float = 1.0) -> list[str]:
+        """The live executors' liveliness tokens (``ltodo/alive/executor/<instance>``)."""
+        return self.bus.alive(ALIVE_KEYS, timeout=timeout)
+
+    def statuses(self, timeout: float = 1.0) -> list[health_pb2.ServiceStatus]:
+        """Every executor's health, as ``ltodo status`` asks it; empty when none answers."""
+        try:
+            return self.bus.query(
+                STATUS_KEYS, None, health_pb2.ServiceStatus, timeout=timeout, all_replies=True
+            )
+        except BusError:
+            return []
 
     def next_id(self) -> int:
         """A fresh command id (millisecond clock in the high bits, so restarts do not reuse ids)."""

@@ -39,12 +39,14 @@ class EpisodeSpec:
     """What the caller asks of one episode: a seed for the policy's own random draws, an action
     budget (0: the policy's default), a wall-clock limit in seconds (0: the policy's default) and,
     for tasks about one cable (``inspect``), the pixel of its free end ("plug") in the camera's
-    image (None: not given)."""
+    image (None: not given), and how long to wait for a lost executor to be back before the
+    episode ends (``executor_wait`` seconds; 0: the policy's default)."""
 
     seed: int = 0
     max_actions: int = 0
     time_limit: float = 0.0
     plug: tuple[float, float] | None = None
+    executor_wait: float = 0.0
 
     def __post_init__(self) -> None:
         if self.plug is not None and not (
@@ -55,6 +57,8 @@ class EpisodeSpec:
             raise ValueError(f"max_actions must be >= 0, got {self.max_actions}")
         if not (self.time_limit >= 0.0):  # also refuses NaN
             raise ValueError(f"time_limit must be >= 0 s, got {self.time_limit}")
+        if not (math.isfinite(self.executor_wait) and self.executor_wait >= 0.0):
+            raise ValueError(f"executor_wait must be a finite number >= 0 s, got {self.executor_wait}")
 
 
 @dataclass
@@ -82,6 +86,9 @@ class Policy(abc.ABC):
 
     task: ClassVar[str]
     default_actions: ClassVar[int] = 10
+    #: seconds to wait for a lost executor to be back when the episode's spec gives none: a
+    #: restarted executor is ready in seconds; a robot cell restarted by hand takes minutes
+    default_executor_wait: ClassVar[float] = 120.0
 
     ports: Ports
     actions: int  # primitives the robot accepted so far
@@ -89,6 +96,8 @@ class Policy(abc.ABC):
     step: int  # the policy's own steps (one per look at the cable), from 1
     frame_stamp: int  # the stamp of the frame the current decisions are made on
     decisions: list[Decision]  # every decision said so far, in order
+    executor_wait: float = default_executor_wait  # set per episode by :meth:`_begin_recovery`
+    interruptions: int = 0  # primitives cut short by a lost executor this episode
 
     @abc.abstractmethod
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
@@ -102,6 +111,12 @@ class Policy(abc.ABC):
         self.ports.log.publish(d)
         return d
 
+    def _begin_recovery(self, spec: EpisodeSpec) -> None:
+        """Set the episode's bound on waiting for a lost executor and reset the interruptions
+        (called by :meth:`run` of the policies that run primitives)."""
+        self.executor_wait = spec.executor_wait or self.default_executor_wait
+        self.interruptions = 0
+
     def _finish(self, outcome: str, reason: str, message: str) -> NoReturn:
         """End the episode (defined by the policies that run primitives)."""
         raise NotImplementedError(f"{type(self).__name__} cannot end an episode early")
@@ -111,20 +126,35 @@ class Policy(abc.ABC):
         what the robot did with it.
 
         A refused primitive moved nothing: it is returned as it is, uncounted, and what to try
-        next (and how to say the refusal) is the caller's. An accepted one is counted, its compute
-        time recorded (from ``since``, the capture of the frame it was chosen on, to its planned
-        motion) and its outcome said; a failed one ends the episode (``manipulation_failure``)."""
+        next (and how to say the refusal) is the caller's; except a refusal because the robot is
+        not where the executor would start the motion (``STATE_MISMATCH``), which no other grasp
+        can mend: it ends the episode (``robot_state_mismatch``). An accepted one is counted, its
+        compute time recorded (from ``since``, the capture of the frame it was chosen on, to its
+        planned motion) and its outcome said; a failed one ends the episode
+        (``manipulation_failure``). One cut short by a lost executor (``executor_lost``) is
+        counted too (it may have moved the robot), then :meth:`_recover` waits for the executor
+        and the outcome is returned: the caller must look again before it decides anything, and
+        never resend the primitive as it was."""
         decided = self.ports.clock()
         self._decide(branch, reason, action=action, **kw)
         outcome = self.ports.robot.run(action)
         if outcome.status == "refused":
+            if outcome.code == "STATE_MISMATCH":
+                self._refused_on_state(action, outcome)
             return outcome
+        self._count(action, outcome, decided + outcome.planning_seconds, since)
+        return outcome
+
+    def _count(
+        self, action: Action, outcome: MotionOutcome, planned_at: float, since: float, note: str = ""
+    ) -> None:
+        """Count an accepted (or possibly started) primitive, say its outcome and act on it: a
+        failure ends the episode, a lost executor is waited for (:meth:`_recover`)."""
         self.actions += 1
-        planned_at = decided + outcome.planning_seconds
         self.compute.append(max(planned_at - since, 0.0))
         self._decide(
             "outcome",
-            f"{action.name}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
+            f"{action.name}{note}: {outcome.status}" + (f" ({outcome.message})" if outcome.message else ""),
             action=action,
             outcome=outcome,
             compute_seconds=self.compute[-1],
@@ -133,7 +163,54 @@ class Policy(abc.ABC):
             self._finish(
                 "failed", "manipulation_failure", f"{action.name} failed: {outcome.code} {outcome.message}"
             )
-        return outcome
+        if outcome.status == "executor_lost":
+            self._recover(action, outcome)
+
+    def _refused_on_state(self, action: Action, outcome: MotionOutcome) -> NoReturn:
+        """The executor refused because the measured robot state is not its start: end the episode."""
+        self._decide(
+            "refused",
+            f"{action.name} refused: the robot is not where the executor would start it ({outcome.message})",
+            action=action,
+            outcome=outcome,
+        )
+        self._finish(
+            "failed",
+            "robot_state_mismatch",
+            f"{action.name} refused: measured robot state differs from the executor's ({outcome.message})",
+        )
+
+    def _recover(self, action: Action, outcome: MotionOutcome) -> None:
+        """The executor went away during ``action``: wait (at most :attr:`executor_wait` s) for it
+        to be back, saying so in a decision, or end the episode (``executor_lost``). Whatever of
+        the primitive was done is left as it is: the scene is looked at afresh and decided on
+        again, since resending it as it was would repeat a half-done grasp or pull blindly."""
+        self.interruptions += 1
+        wait = self.executor_wait
+        t0 = self.ports.clock()
+        details = {"interruptions": str(self.interruptions), "interrupted": action.name}
+        self._decide(
+            "executor_lost",
+            f"the executor went away during {action.name} ({outcome.message}); waiting up to "
+            f"{wait:.0f} s for it to be back, then a fresh look (the primitive is not resent)",
+            action=action,
+            outcome=outcome,
+            details=details,
+        )
+        back = self.ports.robot.wait_back(wait)
+        waited = max(self.ports.clock() - t0, 0.0)
+        if not back:
+            self._finish(
+                "failed",
+                "executor_lost",
+                f"the executor did not come back within {wait:.0f} s after {action.name} was interrupted",
+            )
+        self._decide(
+            "resume",
+            f"the executor is back after {waited:.1f} s: look at the scene afresh and decide again "
+            f"({action.name} was interrupted and is not resent)",
+            details={**details, "waited_s": f"{waited:.3f}"},
+        )
 
 
 POLICIES: dict[str, type[Policy]] = {}

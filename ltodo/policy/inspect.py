@@ -167,6 +167,7 @@ class Inspect(Policy):
         self.decisions: list[Decision] = []
         self.compute: list[float] = []
         self.looks: list[Look] = []
+        self._begin_recovery(spec)
         try:
             if spec.plug is None:
                 self._finish("failed", "bad_request", "inspect needs the plug pixel of the cable of interest")

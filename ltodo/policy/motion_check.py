@@ -44,7 +44,7 @@ class MotionCheck(Policy):
             actions += 1
             ports.log.publish(Decision(actions, actions, "move", action.name, action, outcome=outcome))
             if outcome.status != "succeeded":
-                return EpisodeReport(
-                    "failed", "manipulation_failure", actions, f"{action.name}: {outcome.message}"
-                )
+                # a smoke test has nothing to look at again: a lost executor ends it, said as such
+                reason = "executor_lost" if outcome.status == "executor_lost" else "manipulation_failure"
+                return EpisodeReport("failed", reason, actions, f"{action.name}: {outcome.message}")
         return EpisodeReport("succeeded", "done", actions, "joint moves only, no cable manipulation")

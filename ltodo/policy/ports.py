@@ -108,17 +108,28 @@ class CableTopology:
         return next((g for g in self.grasps if g.kind == kind), None)
 
 
+MOTION_STATUSES = ("succeeded", "refused", "stopped", "failed", "executor_lost")
+
+
 @dataclass
 class MotionOutcome:
     """How a primitive ended. ``status``: ``succeeded``; ``refused`` (checked and rejected before
     anything moved: unreachable, colliding, out of limits, ...); ``stopped`` (moved, then stopped
-    early, e.g. on rising tension); ``failed`` (moved and went wrong, or no answer)."""
+    early, e.g. on rising tension); ``failed`` (moved and went wrong, or no result in time from an
+    executor that is still there); ``executor_lost`` (the executor went away while the primitive
+    was asked or ran: no reply to the command, or its liveliness was lost or it restarted before
+    the result. How far the motion got is unknown, so the primitive must not be sent again as it
+    was: the scene has to be looked at afresh once the executor is back)."""
 
     status: str
     code: str = ""
     message: str = ""
     duration: float = 0.0  # seconds of motion
     planning_seconds: float = 0.0  # from the request to the robot's acceptance (planned and checked)
+
+    def __post_init__(self) -> None:
+        if self.status not in MOTION_STATUSES:
+            raise ValueError(f"motion status must be one of {MOTION_STATUSES}, got {self.status!r}")
 
     @property
     def ok(self) -> bool:
@@ -165,9 +176,15 @@ class Topology(Protocol):
 
 class Robot(Protocol):
     """Runs one checked primitive and says how it ended; returns only once the motion is over and
-    the scene has come to rest (what a next capture must see)."""
+    the scene has come to rest (what a next capture must see).
+
+    ``wait_back`` is asked after an ``executor_lost`` outcome: it waits up to ``timeout`` seconds
+    for the executor to be there and ready again (a new process, which takes the robot's measured
+    state as its start) and says whether it is."""
 
     def run(self, action: Action) -> MotionOutcome: ...
+
+    def wait_back(self, timeout: float) -> bool: ...
 
 
 class DecisionLog(Protocol):

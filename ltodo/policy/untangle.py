@@ -140,6 +140,7 @@ class Untangle(Policy):
         self.verifying = False
         self.frame_stamp = 0
         self.lengths: dict[tuple, float] = {}
+        self._begin_recovery(spec)
         try:
             while True:
                 self._check_limits()
@@ -434,11 +435,14 @@ class Untangle(Policy):
         self.verifying = True
         planner = self._planner(seen.frame)
         tr = seen.traced.traces[0]
-        self._act(
+        outcome = self._act(
             "verify",
             "no knot found: verification reveal move (endpoint separation), then a fresh perception pass",
             self._separations(planner, tr.start, tr.end),
         )
+        if outcome.status == "executor_lost":
+            # the reveal move was cut short: the next look is not a verification pass
+            self.verifying = False
 
     def _shortened(self, traced: Traced) -> str:
         """Why the traces look incomplete ('' when they do not): a cable's trace much shorter than
@@ -583,6 +587,8 @@ class Untangle(Policy):
                 requested = self.ports.clock()
                 outcome = self.ports.robot.run(action)
                 if outcome.status == "refused":
+                    if outcome.code == "STATE_MISMATCH":
+                        self._refused_on_state(action, outcome)
                     # said like every other refusal, so a recording holds every robot answer
                     self._decide(
                         "refused",
@@ -591,17 +597,11 @@ class Untangle(Policy):
                         outcome=outcome,
                     )
                     continue
-                self.actions += 1
-                self.compute.append(max(requested + outcome.planning_seconds - self.t_perceived, 0.0))
-                self._decide(
-                    "outcome",
-                    f"{action.name} (into reach): {outcome.status}",
-                    action=action,
-                    outcome=outcome,
-                    compute_seconds=self.compute[-1],
+                # counted and said like every primitive; a failure ends the episode, a lost
+                # executor is waited for and the next iteration looks afresh
+                self._count(
+                    action, outcome, requested + outcome.planning_seconds, self.t_perceived, " (into reach)"
                 )
-                if outcome.status == "failed":
-                    self._finish("failed", "manipulation_failure", f"{action.name} failed: {outcome.message}")
                 return outcome
         self._finish(
             "failed", "unreachable", f"{branch}: no point of the cable near the grasp could be reached"

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from ltodo.policy import actions as A
 from ltodo.policy.camera_model import PinholeCamera
 from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, GraspPixel, MotionOutcome, Traced
-from ltodo_msgs import camera_pb2, common_pb2, motion_pb2, policy_pb2, topology_pb2, trace_pb2
+from ltodo_msgs import camera_pb2, common_pb2, health_pb2, motion_pb2, policy_pb2, topology_pb2, trace_pb2
 from services.executor_client import ExecutorClient
 from services.runtime.balance import balanced
 from services.runtime.bus import Bus, BusError
@@ -236,7 +236,12 @@ class ExecutorRobot:
     the arm is out of the way. ``lockstep`` False (a real robot, or a free-running simulator):
     no stepping, the motion's end is the result. ``clear_view``: after each primitive the arms go
     home, out of the overhead camera's view (a primitive ends with the hands 5 cm over the table,
-    where they hide the cable and confuse the tracer)."""
+    where they hide the cable and confuse the tracer).
+
+    A lost executor is told apart from a slow one: no reply to the command, or, while a motion's
+    result is awaited, the executor's liveliness token gone or another process answering its
+    health queryable (it was restarted), every ``watch`` seconds, is ``executor_lost``;
+    :meth:`wait_back` then waits for a ready, idle executor."""
 
     def __init__(
         self,
@@ -245,15 +250,26 @@ class ExecutorRobot:
         settle_steps: int = 250,
         timeout: float = 120.0,
         clear_view: bool = True,
+        watch: float = 0.5,
     ) -> None:
         self.client = ExecutorClient(bus)
         self.bus, self.lockstep, self.settle_steps, self.timeout = bus, lockstep, settle_steps, timeout
         self.clear_view = clear_view
+        self.watch = watch
 
     def run(self, action: A.Action) -> MotionOutcome:
         outcome = self._run(action, self.settle_steps)
-        if self.clear_view and outcome.status != "refused" and not isinstance(action, A.Home | A.JointMove):
+        if outcome.status in ("refused", "executor_lost") or isinstance(action, A.Home | A.JointMove):
+            return outcome
+        if self.clear_view:
             home = self._run(A.Home(), 0)
+            if home.status == "executor_lost":
+                # the primitive itself ended; the arms' way out of the view did not
+                return MotionOutcome(
+                    "executor_lost", home.code,
+                    f"{action.name} {outcome.status}, then the way home was cut short: {home.message}",
+                    outcome.duration, outcome.planning_seconds,
+                )  # fmt: skip
             if home.status != "succeeded":
                 # Not fatal: the next primitive plans from wherever the arms are; the camera may
                 # see a hand this time, and the decision says so.
@@ -267,18 +283,34 @@ class ExecutorRobot:
     def _run(self, action: A.Action, settle_steps: int) -> MotionOutcome:
         command = command_for(action)
         t0 = time.monotonic()
+        # who runs the executor now (liveliness and health): a restart while the motion is awaited
+        # removes the token, or changes the pid that answers
+        before = (bool(self.client.alive()), {s.pid for s in self.client.statuses()})
         try:
             ack = self.client.submit(command)
         except BusError as exc:
-            return MotionOutcome("failed", "TIMEOUT", f"executor did not answer: {exc}")
+            return MotionOutcome("executor_lost", "UNAVAILABLE", f"no reply to the command: {exc}")
         planned = time.monotonic() - t0
         if not ack.accepted:
             return MotionOutcome("refused", _code(ack.error), ack.error.message, planning_seconds=planned)
-        motion = self.client.wait(ack.command_id, self.timeout)
-        if motion is None:
-            return MotionOutcome(
-                "failed", "TIMEOUT", f"no result within {self.timeout} s", planning_seconds=planned
-            )
+        deadline = t0 + planned + self.timeout
+        while True:
+            motion = self.client.wait(ack.command_id, min(self.watch, max(deadline - time.monotonic(), 0.0)))
+            if motion is not None:
+                break
+            gone = self._gone(before)
+            if gone:
+                return MotionOutcome(
+                    "executor_lost",
+                    "UNAVAILABLE",
+                    f"{gone} before the result of command {ack.command_id}",
+                    time.monotonic() - t0 - planned,
+                    planned,
+                )
+            if time.monotonic() >= deadline:
+                return MotionOutcome(
+                    "failed", "TIMEOUT", f"no result within {self.timeout} s", planning_seconds=planned
+                )
         result = motion.result
         if self.lockstep:
             try:
@@ -292,6 +324,37 @@ class ExecutorRobot:
                 "stopped", _code(result.error), result.error.message, result.duration, planned
             )
         return MotionOutcome("failed", _code(result.error), result.error.message, result.duration, planned)
+
+    def _gone(self, before: tuple[bool, set[int]]) -> str:
+        """Why the executor that took the command is gone ('' while it is there): its liveliness
+        token is gone, or the executors answering health are other processes than before. What
+        was not seen at the command (no token, no health answer) is not taken for a loss."""
+        had_token, pids = before
+        if had_token and not self.client.alive():
+            return "the executor's liveliness token is gone"
+        now = {s.pid for s in self.client.statuses()}
+        if pids and now and not (now & pids):
+            old, new = (", ".join(map(str, sorted(p))) for p in (pids, now))
+            return f"the executor was restarted (pid {old} -> {new})"
+        return ""  # there, or alive but slow to answer health: keep waiting
+
+    def wait_back(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for an executor that is alive, READY and idle (no command
+        running: a slow one that still streams the old command would refuse the next as BUSY)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.client.alive():
+                for s in self.client.statuses():
+                    details = {kv.key: kv.value for kv in s.details}
+                    if (
+                        s.state == health_pb2.SERVICE_STATE_READY
+                        and not details.get("active_command_id")
+                        and details.get("estopped", "false") != "true"
+                    ):
+                        return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(min(0.25, max(deadline - time.monotonic(), 0.0)))
 
 
 # --- decisions ----------------------------------------------------------------------------------

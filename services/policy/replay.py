@@ -184,6 +184,11 @@ class RecordedRobot:
         self.given += 1
         return outcome
 
+    def wait_back(self, timeout: float) -> bool:
+        """Whether the executor came back in the recorded episode after a recorded
+        ``executor_lost``: it did when more robot answers were recorded after that one."""
+        return self.given < len(self.answers)
+
 
 class _Clock:
     """A clock that never runs out: a replay must not hit the episode's wall-clock limit."""

@@ -59,6 +59,9 @@ class PolicyConfig(RuntimeConfig):
     )
     tracer: str = setting("learned", "tracer asked of perception: learned|analytic")
     time_limit: float = setting(900.0, "wall-clock limit of an episode when the request gives none, s")
+    executor_wait: float = setting(
+        120.0, "how long a primitive cut short by a lost executor waits for it to be back, s"
+    )
 
 
 class PolicyService(Service):
@@ -132,6 +135,7 @@ class PolicyService(Service):
                     max_actions=request.max_actions,
                     time_limit=self.cfg.time_limit,
                     plug=plug,
+                    executor_wait=self.cfg.executor_wait,
                 )
             except ValueError as exc:
                 status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED

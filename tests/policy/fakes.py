@@ -130,12 +130,29 @@ class FakeRobot:
     fail: bool = False
     done: list = field(default_factory=list)
     refused: list = field(default_factory=list)
+    #: accepted runs (counted from 0) during which the executor goes away: the action is cut
+    #: short before it changed the scene, and kept in ``interrupted``
+    lose_at: set = field(default_factory=set)
+    back: bool = True  # whether the executor is back when waited for
+    interrupted: list = field(default_factory=list)
+    waits: list = field(default_factory=list)  # the timeout of each wait_back
+    asked: list = field(default_factory=list)  # every action asked, in order (refused ones too)
+
+    def wait_back(self, timeout: float) -> bool:
+        self.waits.append(timeout)
+        return self.back
 
     def run(self, action) -> MotionOutcome:
+        self.asked.append(action)
         code = self.refuse(action) if self.refuse else None
         if code:
             self.refused.append(action)
             return MotionOutcome("refused", code, f"{code} (fake)")
+        if len(self.done) + len(self.interrupted) in self.lose_at:
+            self.interrupted.append(action)
+            return MotionOutcome(
+                "executor_lost", "UNAVAILABLE", "the executor's liveliness token is gone (fake)"
+            )
         self.done.append(action)
         if self.fail:
             return MotionOutcome("failed", "INTERNAL", "the arm stopped")
