@@ -88,6 +88,14 @@ pub struct RunArgs {
     /// (default 10000).
     #[arg(long)]
     pub lockstep_stall_ms: Option<f64>,
+    /// Milliseconds the start waits for the robot's measured state (ltodo/sim/robot_state)
+    /// before it starts at home (default 2000; 0: do not wait).
+    #[arg(long)]
+    pub initial_state_wait_ms: Option<f64>,
+    /// Farthest (radians, any joint) a motion's first setpoint may be from the measured robot
+    /// position; further and the command is rejected STATE_MISMATCH (default 0.05).
+    #[arg(long)]
+    pub state_tolerance_rad: Option<f64>,
     /// Instance name used in the status and liveliness keys.
     #[arg(long)]
     pub instance: Option<String>,
@@ -130,6 +138,8 @@ fn run(args: RunArgs) -> ExitCode {
         tap: args.tap,
         lockstep_window: args.lockstep_window,
         lockstep_stall_ms: args.lockstep_stall_ms,
+        initial_state_wait_ms: args.initial_state_wait_ms,
+        state_tolerance_rad: args.state_tolerance_rad,
         instance: args.instance,
         registry: args.registry,
         urdf: args.urdf,
@@ -153,6 +163,8 @@ fn run(args: RunArgs) -> ExitCode {
         tap = config.tap,
         lockstep_window = config.lockstep_window,
         lockstep_stall_ms = config.lockstep_stall_ms,
+        initial_state_wait_ms = config.initial_state_wait_ms,
+        state_tolerance_rad = config.state_tolerance_rad,
         instance = %config.instance,
         registry = %config
             .registry

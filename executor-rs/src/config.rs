@@ -10,6 +10,8 @@
 //! | lockstep window: most setpoints published ahead of what the simulator reports taken | 16 | `LTODO_LOCKSTEP_WINDOW` | `--lockstep-window` |
 //! | lockstep stall timeout, milliseconds: a simulator that takes nothing this long fails the motion | 10000 | `LTODO_LOCKSTEP_STALL_MS` | `--lockstep-stall-ms` |
 //! | tap: publish every answered command (request, ack, times) on `ltodo/tap/executor/<instance>` for recorders | on | `LTODO_TAP` | `--tap` |
+//! | initial state wait, milliseconds: how long the start waits for the robot's measured state (`ltodo/sim/robot_state`) before it starts at home | 2000 | `LTODO_INITIAL_STATE_WAIT_MS` | `--initial-state-wait-ms` |
+//! | state tolerance, radians: farthest a motion's first setpoint may be from the measured position on any joint (further: `STATE_MISMATCH`) | 0.05 | `LTODO_STATE_TOLERANCE_RAD` | `--state-tolerance-rad` |
 //! | instance name | `executor-<pid>` | `LTODO_INSTANCE` | `--instance` |
 //! | registry file | the copy embedded at build time | `LTODO_REGISTRY` | `--registry` |
 //! | robot description (URDF) | `assets/yumi/yumi.urdf` embedded at build time | `LTODO_URDF` | `--urdf` |
@@ -86,6 +88,14 @@ impl std::str::FromStr for Pace {
     }
 }
 
+/// Default wait for the robot's measured state at start, milliseconds: a simulator or robot
+/// driver that is up publishes it every few milliseconds (the simulator at least every 0.2 s
+/// while idle), so a longer silence means nobody is there.
+pub const DEFAULT_INITIAL_STATE_WAIT_MS: f64 = 2000.0;
+
+/// Longest accepted wait for the measured state at start, milliseconds (10 minutes).
+pub const MAX_INITIAL_STATE_WAIT_MS: f64 = 600_000.0;
+
 /// Largest accepted lockstep window: below the hand-off queue to the publisher thread
 /// ([`crate::node::HANDOFF_CAPACITY`]), so flow control, not the queue, bounds what is in flight.
 pub const MAX_LOCKSTEP_WINDOW: u32 = 512;
@@ -112,6 +122,11 @@ pub struct NodeConfig {
     pub lockstep_window: u32,
     /// Lockstep: milliseconds without a setpoint taken before the motion fails.
     pub lockstep_stall_ms: f64,
+    /// Milliseconds the start waits for the robot's measured state before it starts at home.
+    pub initial_state_wait_ms: f64,
+    /// Farthest, radians on any joint, a motion's first setpoint may be from the measured
+    /// position ([`crate::measured::check_start`]).
+    pub state_tolerance_rad: f64,
     /// Unique name of this process on the bus (in the status and liveliness keys).
     pub instance: String,
     /// Registry file to check against; `None` means the copy embedded at build time.
@@ -136,6 +151,8 @@ impl Default for NodeConfig {
             tap: true,
             lockstep_window: crate::stream::DEFAULT_LOCKSTEP_WINDOW,
             lockstep_stall_ms: crate::stream::DEFAULT_STALL_TIMEOUT.as_secs_f64() * 1e3,
+            initial_state_wait_ms: DEFAULT_INITIAL_STATE_WAIT_MS,
+            state_tolerance_rad: crate::measured::DEFAULT_STATE_TOLERANCE,
             instance: format!("executor-{}", std::process::id()),
             registry: None,
             urdf: None,
@@ -164,6 +181,10 @@ pub struct Overrides {
     pub lockstep_window: Option<u32>,
     /// `--lockstep-stall-ms`.
     pub lockstep_stall_ms: Option<f64>,
+    /// `--initial-state-wait-ms`.
+    pub initial_state_wait_ms: Option<f64>,
+    /// `--state-tolerance-rad`.
+    pub state_tolerance_rad: Option<f64>,
     /// `--instance`.
     pub instance: Option<String>,
     /// `--registry`.
@@ -273,6 +294,24 @@ impl NodeConfig {
             })?;
             config.check_stall("LTODO_LOCKSTEP_STALL_MS")?;
         }
+        if let Some(value) = env("LTODO_INITIAL_STATE_WAIT_MS") {
+            config.initial_state_wait_ms = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_INITIAL_STATE_WAIT_MS",
+                    format!("`{value}` is not a number of milliseconds"),
+                )
+            })?;
+            config.check_state_wait("LTODO_INITIAL_STATE_WAIT_MS")?;
+        }
+        if let Some(value) = env("LTODO_STATE_TOLERANCE_RAD") {
+            config.state_tolerance_rad = value.trim().parse().map_err(|_| {
+                error(
+                    "LTODO_STATE_TOLERANCE_RAD",
+                    format!("`{value}` is not a number of radians"),
+                )
+            })?;
+            config.check_tolerance("LTODO_STATE_TOLERANCE_RAD")?;
+        }
         if let Some(value) = env("LTODO_INSTANCE") {
             config.instance = value;
             config.check_instance("LTODO_INSTANCE")?;
@@ -330,6 +369,14 @@ impl NodeConfig {
         if let Some(value) = overrides.lockstep_stall_ms {
             config.lockstep_stall_ms = value;
             config.check_stall("--lockstep-stall-ms")?;
+        }
+        if let Some(value) = overrides.initial_state_wait_ms {
+            config.initial_state_wait_ms = value;
+            config.check_state_wait("--initial-state-wait-ms")?;
+        }
+        if let Some(value) = overrides.state_tolerance_rad {
+            config.state_tolerance_rad = value;
+            config.check_tolerance("--state-tolerance-rad")?;
         }
         // The margin is checked against the period it ends up with, wherever either came from;
         // not given, it is the default or a quarter of a shorter period.
@@ -405,6 +452,30 @@ impl NodeConfig {
         Ok(())
     }
 
+    fn check_state_wait(&self, source: &str) -> Result<(), ConfigError> {
+        let ms = self.initial_state_wait_ms;
+        if !ms.is_finite() || !(0.0..=MAX_INITIAL_STATE_WAIT_MS).contains(&ms) {
+            return Err(error(
+                source,
+                format!(
+                    "initial state wait {ms} ms is outside [0, {MAX_INITIAL_STATE_WAIT_MS}] ms"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_tolerance(&self, source: &str) -> Result<(), ConfigError> {
+        let rad = self.state_tolerance_rad;
+        if !rad.is_finite() || rad <= 0.0 || rad > std::f64::consts::PI {
+            return Err(error(
+                source,
+                format!("state tolerance {rad} rad must be above 0 and at most pi"),
+            ));
+        }
+        Ok(())
+    }
+
     fn check_instance(&self, source: &str) -> Result<(), ConfigError> {
         let ok = !self.instance.is_empty()
             && self
@@ -442,6 +513,11 @@ impl NodeConfig {
     /// The setpoint loop's spin margin.
     pub fn spin_margin(&self) -> Duration {
         Duration::from_secs_f64(self.spin_margin_us / 1e6)
+    }
+
+    /// How long the start waits for the robot's measured state.
+    pub fn initial_state_wait(&self) -> Duration {
+        Duration::from_secs_f64(self.initial_state_wait_ms / 1e3)
     }
 
     /// Flow control of the lockstep pace.
@@ -600,6 +676,54 @@ mod tests {
             let err = from_env(&[(key, bad)]).unwrap_err();
             assert_eq!(err.source_name, key, "{bad}");
         }
+    }
+
+    #[test]
+    fn the_initial_state_wait_and_the_state_tolerance_are_bounded_and_overridable() {
+        let config = from_env(&[]).unwrap();
+        assert_eq!(config.initial_state_wait(), Duration::from_secs(2));
+        assert_eq!(
+            config.state_tolerance_rad,
+            crate::measured::DEFAULT_STATE_TOLERANCE
+        );
+        let config = from_env(&[
+            ("LTODO_INITIAL_STATE_WAIT_MS", "0"),
+            ("LTODO_STATE_TOLERANCE_RAD", "0.01"),
+        ])
+        .unwrap();
+        assert_eq!(config.initial_state_wait(), Duration::ZERO);
+        assert_eq!(config.state_tolerance_rad, 0.01);
+        let flags = Overrides {
+            initial_state_wait_ms: Some(15000.0),
+            state_tolerance_rad: Some(0.2),
+            ..Overrides::default()
+        };
+        let config =
+            NodeConfig::resolve(env(&[("LTODO_INITIAL_STATE_WAIT_MS", "10")]), &flags).unwrap();
+        assert_eq!(config.initial_state_wait(), Duration::from_secs(15));
+        assert_eq!(config.state_tolerance_rad, 0.2);
+        for (key, bad) in [
+            ("LTODO_INITIAL_STATE_WAIT_MS", "-1"),
+            ("LTODO_INITIAL_STATE_WAIT_MS", "nan"),
+            ("LTODO_INITIAL_STATE_WAIT_MS", "1e9"),
+            ("LTODO_STATE_TOLERANCE_RAD", "0"),
+            ("LTODO_STATE_TOLERANCE_RAD", "inf"),
+            ("LTODO_STATE_TOLERANCE_RAD", "4"),
+            ("LTODO_STATE_TOLERANCE_RAD", "wide"),
+        ] {
+            let err = from_env(&[(key, bad)]).unwrap_err();
+            assert_eq!(err.source_name, key, "{bad}");
+        }
+        let flags = Overrides {
+            state_tolerance_rad: Some(-0.1),
+            ..Overrides::default()
+        };
+        assert_eq!(
+            NodeConfig::resolve(env(&[]), &flags)
+                .unwrap_err()
+                .source_name,
+            "--state-tolerance-rad"
+        );
     }
 
     #[test]

@@ -31,6 +31,7 @@ pub mod collision;
 pub mod config;
 pub mod kinematics;
 pub mod limits;
+pub mod measured;
 pub mod msgs;
 pub mod node;
 pub mod plan_json;

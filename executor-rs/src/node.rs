@@ -17,6 +17,7 @@
 //! | `ltodo/tap/executor/<instance>` | publisher (unless `--tap false`) | `QueryExchange`: each answered command with its ack, after the ack left |
 //! | `ltodo/stream/executor/<instance>` | publisher (unless `--tap false`) | `MessageBatch`: the setpoints, batched every 50 ms while anybody subscribes ([`crate::batch`]) |
 //! | `ltodo/sim/clock` | subscriber, lockstep pace only | `SimClock`: what the simulator has taken |
+//! | `ltodo/sim/robot_state` | subscriber | `RobotState`: the robot's measured state (simulator or robot driver); the start waits a bounded time for it ([`crate::measured`]) |
 //!
 //! Every payload is protobuf bytes with the Zenoh encoding `application/protobuf` and the full
 //! message name as schema (e.g. `application/protobuf;ltodo_msgs.CommandAck`). Replies are sent on
@@ -40,6 +41,14 @@
 //! which plans, runs at a lower `SCHED_FIFO` priority when permitted, so planning stays a few
 //! milliseconds on a loaded machine and never delays a setpoint.
 //!
+//! Start and restart: before the command queryable and the liveliness token are declared, the
+//! node waits up to `--initial-state-wait-ms` for a measured robot state and starts its commanded
+//! state there (an executor restarted while the arms are mid-primitive plans from where they are);
+//! with no robot answering it starts at home and logs a warning. Each command is then decided
+//! against the latest measured position: a motion whose first setpoint would jump from it is
+//! rejected `STATE_MISMATCH` ([`Supervisor::handle_measured`]). The status details say where the
+//! start came from (`start_state`: `measured` or `home`) and how old the last measured state is.
+//!
 //! With `--pace lockstep` each motion is streamed by [`stream::stream_lockstep`] instead: the
 //! node subscribes to `ltodo/sim/clock`, a Zenoh callback copies each clock's
 //! `last_command_id` and `setpoints_taken` into a [`SimClockReport`], and the streaming thread
@@ -61,7 +70,8 @@ use zenoh::{Session, Wait};
 
 use crate::batch::{BatchSink, StreamBatcher};
 use crate::config::{NodeConfig, Pace};
-use crate::limits::scaled_robot_limits;
+use crate::limits::{robot_home, scaled_robot_limits};
+use crate::measured::{self, MeasuredStore};
 use crate::msgs;
 use crate::registry::{self, LoadedRegistry};
 use crate::stream::{
@@ -449,6 +459,8 @@ fn streaming_thread(
 
 struct CommandContext {
     supervisor: Arc<Mutex<Supervisor>>,
+    /// The robot's latest measured state: every motion's first setpoint is checked against it.
+    measured: Arc<MeasuredStore>,
     interrupt: Arc<Interrupt>,
     jobs: Sender<Motion>,
     encoding: Encoding,
@@ -497,7 +509,8 @@ fn primitive_of(payload: &[u8]) -> &'static str {
 fn handle_command(ctx: &CommandContext, query: &Query) {
     let received_ns = now_ns();
     let payload = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
-    let decision = lock(&ctx.supervisor).handle_payload(&payload);
+    let measured = ctx.measured.latest().map(|(state, _age)| state.position);
+    let decision = lock(&ctx.supervisor).handle_payload_measured(&payload, measured.as_ref());
     // An e-stop stops the stream before the ack leaves.
     if let Decision::EStop {
         running: Some(_), ..
@@ -563,6 +576,9 @@ struct StatusInfo {
     connect: String,
     headers: HeaderSource,
     realtime: Arc<std::sync::OnceLock<String>>,
+    /// `measured` or `home`: where the commanded state started.
+    start_state: &'static str,
+    measured: Arc<MeasuredStore>,
 }
 
 fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::ServiceStatus {
@@ -594,6 +610,13 @@ fn status_message(info: &StatusInfo, supervisor: &Mutex<Supervisor>) -> msgs::Se
             detail("estopped", estop.is_some().to_string()),
             detail("estop_reason", estop.unwrap_or_default()),
             detail("realtime", info.realtime.get().cloned().unwrap_or_default()),
+            detail("start_state", info.start_state.to_string()),
+            detail(
+                "measured_state_age_ms",
+                info.measured
+                    .latest()
+                    .map_or_else(String::new, |(_, age)| age.as_millis().to_string()),
+            ),
         ],
         registry_digest: info.digest.clone(),
     }
@@ -631,6 +654,68 @@ pub fn run(
         model,
     )));
     let interrupt = Arc::new(Interrupt::default());
+    lock(&supervisor)
+        .set_state_tolerance(config.state_tolerance_rad)
+        .map_err(|e| anyhow!("{e}"))?;
+
+    // The robot's measured state: kept for every command's check, and the start waits for it.
+    let measured_store = Arc::new(MeasuredStore::default());
+    let state_subscriber = {
+        let store = measured_store.clone();
+        let key = registry::KEY_ROBOT_STATE;
+        session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let dropped =
+                    match msgs::RobotState::decode(sample.payload().to_bytes().as_ref()) {
+                        Ok(state) => store.offer(&state).err(),
+                        Err(e) => Some(e.to_string()),
+                    };
+                if let Some(why) = dropped {
+                    let (count, _) = store.invalid();
+                    // The first, then every 1000th: the key runs at the control rate.
+                    if count <= 1 || count % 1000 == 0 {
+                        tracing::warn!(key, error = %why, dropped = count, "measured robot state dropped");
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("cannot declare subscriber {key}: {e}"))?
+    };
+    let waited = Instant::now();
+    let start_state = match measured_store.wait_first(config.initial_state_wait()) {
+        Some(state) => {
+            let (joint, from_home) = measured::largest_difference(&state.position, &robot_home());
+            lock(&supervisor)
+                .start_at(&state)
+                .map_err(|e| anyhow!("cannot start from the measured state: {e}"))?;
+            tracing::info!(
+                key = registry::KEY_ROBOT_STATE,
+                waited_ms = waited.elapsed().as_millis() as u64,
+                position = ?state.position,
+                from_home_rad = from_home,
+                farthest_joint = %measured::joint_name(joint),
+                max_speed_rad_s = state.max_speed,
+                grippers = ?state.grippers,
+                "starting from the robot's measured state"
+            );
+            if state.max_speed > 0.05 {
+                tracing::warn!(
+                    max_speed_rad_s = state.max_speed,
+                    "the robot was moving when its state was taken; the first motion is checked against where it is then"
+                );
+            }
+            "measured"
+        }
+        None => {
+            tracing::warn!(
+                key = registry::KEY_ROBOT_STATE,
+                waited_ms = config.initial_state_wait_ms,
+                "no robot answered: no measured robot state arrived, starting at home; each motion is checked against the measured state once one arrives"
+            );
+            "home"
+        }
+    };
 
     let declare_pub = |key: &str, encoding: Encoding, realtime: bool| {
         let builder = session
@@ -755,6 +840,8 @@ pub fn run(
         connect: config.connect.join(","),
         headers: HeaderSource::default(),
         realtime,
+        start_state,
+        measured: measured_store.clone(),
     });
     let status_queryable = {
         let supervisor = supervisor.clone();
@@ -802,6 +889,7 @@ pub fn run(
         let stopping = stopping.clone();
         let ctx = CommandContext {
             supervisor: supervisor.clone(),
+            measured: measured_store.clone(),
             interrupt: interrupt.clone(),
             jobs: job_tx,
             encoding: protobuf_encoding::<msgs::CommandAck>(),
@@ -873,6 +961,10 @@ pub fn run(
     if let Some(subscriber) = clock_subscriber {
         note("clock subscriber", subscriber.undeclare().wait());
     }
+    note(
+        "robot state subscriber",
+        state_subscriber.undeclare().wait(),
+    );
     note("session", session.close().wait());
     for e in &errors {
         tracing::warn!(error = %e, "clean-up");

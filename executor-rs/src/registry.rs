@@ -257,6 +257,11 @@ pub const KEY_STREAM: &str = "ltodo/stream/{service}/{instance}";
 /// Key of the simulator's clock, the flow control of the lockstep pace (subscribed to only then).
 pub const KEY_SIM_CLOCK: &str = "ltodo/sim/clock";
 
+/// Key of the robot's measured state: the simulator publishes it, and a robot driver would
+/// publish the same key; the executor starts from it and checks each motion's start against it
+/// ([`crate::measured`]).
+pub const KEY_ROBOT_STATE: &str = "ltodo/sim/robot_state";
+
 /// Every key the executor declares, with kind and prost full type names (the clock subscription
 /// too, though only the lockstep pace declares it: a registry that moved it breaks either pace's
 /// build the same way, and is caught at start whatever the pace).
@@ -272,6 +277,7 @@ pub fn executor_declarations() -> Vec<Declaration> {
         Declaration::publisher::<msgs::QueryExchange>(KEY_TAP),
         Declaration::publisher::<msgs::MessageBatch>(KEY_STREAM),
         Declaration::subscriber::<msgs::SimClock>(KEY_SIM_CLOCK),
+        Declaration::subscriber::<msgs::RobotState>(KEY_ROBOT_STATE),
     ]
 }
 

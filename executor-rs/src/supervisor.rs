@@ -34,12 +34,18 @@
 //!   the e-stop latches. While latched, every motion except `home` is rejected with `ESTOPPED`.
 //!   An accepted `home` is the deliberate recovery action and clears the latch; restarting the
 //!   executor clears it too.
+//! - The commanded state starts at the robot's measured state when the node has one at start
+//!   ([`Supervisor::start_at`], see [`crate::measured`]), else at home. Given the latest measured
+//!   position ([`Supervisor::handle_measured`]), a motion whose first setpoint is further than the
+//!   state tolerance from it on any joint is rejected with `STATE_MISMATCH` and changes nothing:
+//!   it was planned from where the robot is not, and streaming it would make the arm jump.
 
 use std::sync::{Arc, Mutex};
 
 use crate::collision::CollisionModel;
 use crate::kinematics::{IkError, Kinematics};
 use crate::limits::{robot_home, scaled_robot_limits, ARM_DOFS, ROBOT_DOFS};
+use crate::measured::{self, MeasuredState, DEFAULT_STATE_TOLERANCE};
 use crate::msgs::{self, ErrorCode};
 use crate::planner::{self, KinematicState, Plan, PlanRequest};
 use crate::primitives::{self, GripperEvent, PlanContext, PrimitiveRequest};
@@ -205,6 +211,9 @@ pub struct Supervisor {
     estop: Option<String>,
     active: Option<u64>,
     control_period: f64,
+    /// Largest distance, radians on any joint, from the measured position to a motion's first
+    /// setpoint ([`measured::check_start`]).
+    state_tolerance: f64,
     /// Shared by clones; locked while a primitive is planned (the kinematic tree holds state).
     model: Arc<Mutex<RobotModel>>,
 }
@@ -243,8 +252,40 @@ impl Supervisor {
             estop: None,
             active: None,
             control_period,
+            state_tolerance: DEFAULT_STATE_TOLERANCE,
             model: Arc::new(Mutex::new(model)),
         }
+    }
+
+    /// Sets the largest distance (radians, on any joint) a motion's first setpoint may be from
+    /// the measured position; must be finite and positive.
+    pub fn set_state_tolerance(&mut self, tolerance: f64) -> Result<(), String> {
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(format!(
+                "state tolerance must be a positive number of radians, got {tolerance}"
+            ));
+        }
+        self.state_tolerance = tolerance;
+        Ok(())
+    }
+
+    /// The state tolerance, radians.
+    pub fn state_tolerance(&self) -> f64 {
+        self.state_tolerance
+    }
+
+    /// Starts from the robot's measured state instead of home: the commanded position becomes
+    /// the measured one and the grippers what the robot says they hold. Refused while a command
+    /// runs (the commanded state is then the stream's).
+    pub fn start_at(&mut self, state: &MeasuredState) -> Result<(), String> {
+        if let Some(active) = self.active {
+            return Err(format!(
+                "command {active} is running; the commanded state is its stream's"
+            ));
+        }
+        self.commanded = state.position;
+        self.grippers = state.grippers;
+        Ok(())
     }
 
     /// The commanded 14-joint position (left then right), radians.
@@ -272,6 +313,47 @@ impl Supervisor {
         match validate::decode(payload) {
             Ok(command) => self.handle(&command),
             Err(rejection) => reject(0, &rejection),
+        }
+    }
+
+    /// Like [`Supervisor::handle_payload`], checking a motion's first setpoint against the
+    /// `measured` position as [`Supervisor::handle_measured`] does.
+    pub fn handle_payload_measured(
+        &mut self,
+        payload: &[u8],
+        measured: Option<&[f64; ROBOT_DOFS]>,
+    ) -> Decision {
+        match validate::decode(payload) {
+            Ok(command) => self.handle_measured(&command, measured),
+            Err(rejection) => reject(0, &rejection),
+        }
+    }
+
+    /// Decides `command` like [`Supervisor::handle`]; with the robot's `measured` position (14
+    /// joints), a motion whose first setpoint is further than the state tolerance from it is
+    /// rejected with `STATE_MISMATCH` and changes nothing. `None` (no robot has answered) checks
+    /// nothing more than `handle` does.
+    pub fn handle_measured(
+        &mut self,
+        command: &msgs::MotionCommand,
+        measured: Option<&[f64; ROBOT_DOFS]>,
+    ) -> Decision {
+        let estop = self.estop.clone();
+        let decision = self.handle(command);
+        let (Some(measured), Decision::Start { motion, .. }) = (measured, &decision) else {
+            return decision;
+        };
+        let Some(first) = motion.plan.setpoints.first() else {
+            return decision;
+        };
+        match measured::check_start(&first.position, measured, self.state_tolerance) {
+            Ok(()) => decision,
+            Err(rejection) => {
+                // Rejected: nothing runs, and an accepted `home` would have cleared the latch.
+                self.active = None;
+                self.estop = estop;
+                reject(command.command_id, &rejection)
+            }
         }
     }
 
