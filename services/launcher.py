@@ -279,6 +279,34 @@ class Stack:
                 raise LaunchError(f"not ready after {timeout:.0f} s: {missing}")
             time.sleep(0.2)
 
+    def restart(self, name: str, sig: int = signal.SIGTERM, timeout: float = 120.0) -> Child:
+        """Stop the one process ``name`` and start it again with the same command line and
+        environment; returns the new :class:`Child` once every process is READY again.
+
+        ``sig`` SIGTERM stops it cleanly (a deliberate restart); SIGKILL plays a crash, so what
+        the rest of the stack does about a process that vanished mid-work can be tested. The
+        state file names the new pid, so ``ltodo down`` stops the new process."""
+        old = next((c for c in self.children if c.name == name), None)
+        if old is None or old.proc is None:
+            raise LaunchError(
+                f"no process {name!r} in this stack; it has {', '.join(sorted(self.expected()))}"
+            )
+        if name == "router":
+            raise LaunchError("the router cannot be restarted on its own: every client loses its session")
+        self.children.remove(old)
+        _signal_group(old.pid, sig)
+        try:
+            old.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            _signal_group(old.pid, signal.SIGKILL)
+            old.proc.wait()
+        new = Child(old.name, list(old.argv), env=dict(old.env))
+        self._spawn(new)
+        self.write_state(ready=False)
+        self.wait_ready(timeout)
+        self.write_state(ready=True)
+        return new
+
     def write_state(self, ready: bool) -> None:
         state = {
             "supervisor_pid": os.getpid(),

@@ -30,6 +30,14 @@ use crate::validate::Rejection;
 /// while the arms are at a grasp is tenths of a radian to radians away.
 pub const DEFAULT_STATE_TOLERANCE: f64 = 0.05;
 
+/// Largest change of any joint between two measured states, radians, for the robot to count as
+/// still (encoder noise is far below it; an arm moving at 0.01 rad/s exceeds it within 10 ms).
+pub const SETTLE_EPS: f64 = 1e-4;
+
+/// How long the measured position must stay within [`SETTLE_EPS`] for the robot to be at rest
+/// at start: two of the simulator's idle heartbeats (0.2 s apart), many of a driver's samples.
+pub const SETTLE_WINDOW: Duration = Duration::from_millis(300);
+
 /// One valid measured robot state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MeasuredState {
@@ -157,6 +165,8 @@ pub fn check_start(
 #[derive(Debug, Default)]
 pub struct MeasuredStore {
     latest: Mutex<Option<(MeasuredState, Instant)>>,
+    /// When the position last moved by more than [`SETTLE_EPS`] between two messages.
+    moved: Mutex<Option<Instant>>,
     arrived: Condvar,
     /// Messages dropped as invalid, and the last reason.
     invalid: Mutex<(u64, String)>,
@@ -165,9 +175,47 @@ pub struct MeasuredStore {
 impl MeasuredStore {
     /// Keeps `state`, received now; wakes whoever waits for a first one.
     pub fn update(&self, state: MeasuredState) {
+        let now = Instant::now();
         let mut latest = self.latest.lock().unwrap_or_else(|p| p.into_inner());
-        *latest = Some((state, Instant::now()));
+        let still = latest.as_ref().is_some_and(|(prev, _)| {
+            largest_difference(&prev.position, &state.position).1 <= SETTLE_EPS
+        });
+        if !still {
+            *self.moved.lock().unwrap_or_else(|p| p.into_inner()) = Some(now);
+        }
+        *latest = Some((state, now));
         self.arrived.notify_all();
+    }
+
+    /// Waits up to `timeout` for the robot to be at rest: a message arrived at least `window`
+    /// after the position last moved (by more than [`SETTLE_EPS`]). Returns the latest state and
+    /// whether it is at rest; `None` when no state came at all. An executor restarted right after
+    /// another was killed must not start from a state the arm (or a simulator still taking the
+    /// last setpoints in flight) is about to leave.
+    pub fn wait_settled(
+        &self,
+        timeout: Duration,
+        window: Duration,
+    ) -> Option<(MeasuredState, bool)> {
+        let deadline = Instant::now() + timeout;
+        let mut latest = self.latest.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            let moved = *self.moved.lock().unwrap_or_else(|p| p.into_inner());
+            if let (Some((state, at)), Some(moved)) = (latest.as_ref(), moved) {
+                if at.saturating_duration_since(moved) >= window {
+                    return Some((state.clone(), true));
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return latest.as_ref().map(|(s, _)| (s.clone(), false));
+            }
+            latest = self
+                .arrived
+                .wait_timeout(latest, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
     }
 
     /// Decodes and keeps one `RobotState` message; an invalid one is counted and returned as an
@@ -305,6 +353,42 @@ mod tests {
         let got = store.wait_first(Duration::from_secs(60)).expect("a state");
         assert_eq!(got.position, robot_home());
         publisher.join().unwrap();
+    }
+
+    #[test]
+    fn the_start_waits_for_the_robot_to_stop_moving() {
+        let store = Arc::new(MeasuredStore::default());
+        assert!(store
+            .wait_settled(Duration::from_millis(20), Duration::from_millis(30))
+            .is_none());
+        // Moving: every state differs; the wait runs out and says it is not at rest.
+        let mut q = robot_home();
+        for _ in 0..5 {
+            q[0] += 0.01;
+            store.offer(&message(&q)).unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let (state, still) = store
+            .wait_settled(Duration::from_millis(20), Duration::from_millis(200))
+            .unwrap();
+        assert!(!still);
+        assert_eq!(state.position, q);
+        // Then the same position again, long enough after the last move: at rest, there.
+        let feeder = {
+            let store = store.clone();
+            std::thread::spawn(move || {
+                for _ in 0..50 {
+                    std::thread::sleep(Duration::from_millis(10));
+                    store.offer(&message(&q)).unwrap();
+                }
+            })
+        };
+        let (state, still) = store
+            .wait_settled(Duration::from_secs(60), Duration::from_millis(100))
+            .unwrap();
+        assert!(still);
+        assert_eq!(state.position, q);
+        feeder.join().unwrap();
     }
 
     #[test]

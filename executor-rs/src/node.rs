@@ -42,8 +42,8 @@
 //! milliseconds on a loaded machine and never delays a setpoint.
 //!
 //! Start and restart: before the command queryable and the liveliness token are declared, the
-//! node waits up to `--initial-state-wait-ms` for a measured robot state and starts its commanded
-//! state there (an executor restarted while the arms are mid-primitive plans from where they are);
+//! node waits up to `--initial-state-wait-ms` for a measured robot state at rest (the same
+//! position for [`measured::SETTLE_WINDOW`]) and starts its commanded state there (an executor restarted while the arms are mid-primitive plans from where they are);
 //! with no robot answering it starts at home and logs a warning. Each command is then decided
 //! against the latest measured position: a motion whose first setpoint would jump from it is
 //! rejected `STATE_MISMATCH` ([`Supervisor::handle_measured`]). The status details say where the
@@ -683,8 +683,16 @@ pub fn run(
             .map_err(|e| anyhow!("cannot declare subscriber {key}: {e}"))?
     };
     let waited = Instant::now();
-    let start_state = match measured_store.wait_first(config.initial_state_wait()) {
-        Some(state) => {
+    let start_state = match measured_store
+        .wait_settled(config.initial_state_wait(), measured::SETTLE_WINDOW)
+    {
+        Some((state, at_rest)) => {
+            if !at_rest {
+                tracing::warn!(
+                    waited_ms = config.initial_state_wait_ms,
+                    "the robot did not come to rest within the wait: starting from its latest state; each motion is checked against where it is then"
+                );
+            }
             let (joint, from_home) = measured::largest_difference(&state.position, &robot_home());
             lock(&supervisor)
                 .start_at(&state)
@@ -699,12 +707,6 @@ pub fn run(
                 grippers = ?state.grippers,
                 "starting from the robot's measured state"
             );
-            if state.max_speed > 0.05 {
-                tracing::warn!(
-                    max_speed_rad_s = state.max_speed,
-                    "the robot was moving when its state was taken; the first motion is checked against where it is then"
-                );
-            }
             "measured"
         }
         None => {

@@ -7,6 +7,7 @@
 | ``ltodo/sim/ground_truth`` | queryable | centrelines, pixels, visibility, crossings, knot types |
 | ``ltodo/sim/step`` | queryable | lockstep only: advance ``steps`` fixed steps (after a motion, if named) |
 | ``ltodo/sim/clock``, ``ltodo/sim/robot_state`` | publishers | after every advance of physics |
+| ``ltodo/sim/robot_state`` | publisher | also every ``state_heartbeat`` s while physics is idle |
 | ``ltodo/executor/setpoint`` | subscriber | joint setpoints; in lockstep each advances one control period |
 | ``JointSetpoint.grippers`` | on the setpoints | OPEN / PINCH / CAGE at the tool point, before the setpoint |
 
@@ -27,6 +28,13 @@ this service takes setpoints, keeping a small window ahead of what the clock rep
 clock is published after *every* setpoint taken (applied or refused), with the count already
 including it, and the count of a command restarts at its setpoint 0 (a command id used again
 must not look half-taken).
+
+The measured robot state also goes out while physics stands still (in lockstep, between motions or
+after an executor died mid-stream), every ``state_heartbeat`` seconds, as a robot driver streams
+it whatever happens: an executor that starts takes its initial joint state from it, so a
+restarted executor plans from where the arms are, not from home. These heartbeats repeat the last
+header's sequence number (the same simulated instant) and never step physics, so a lockstep
+episode stays the same whatever the wall clock does.
 """
 
 from __future__ import annotations
@@ -72,6 +80,9 @@ class SimulatorConfig(RuntimeConfig):
     camera_height: int = setting(772, "camera image height, pixels")
     physics_rate: float = setting(250.0, "physics steps per simulated second, Hz")
     control_period: float = setting(0.004, "executor control period, s (one setpoint in lockstep)")
+    state_heartbeat: float = setting(
+        0.2, "robot state published this often while physics is idle, s (0: only after each advance)"
+    )
 
 
 def _vec3(v) -> common_pb2.Vector3:
@@ -206,6 +217,15 @@ class Simulator(Service):
         start = threading.Thread(target=self._initial_load, name="sim-load", daemon=True)
         start.start()
         self._threads.append(start)
+        if not (math.isfinite(cfg.state_heartbeat) and cfg.state_heartbeat >= 0):
+            raise ValueError(
+                f"state_heartbeat must be a finite number of seconds >= 0, got {cfg.state_heartbeat}"
+            )
+        self._state_at = time.monotonic()
+        if cfg.state_heartbeat > 0:
+            beat = threading.Thread(target=self._heartbeat, name="sim-state-heartbeat", daemon=True)
+            beat.start()
+            self._threads.append(beat)
         if not cfg.lockstep:
             loop = threading.Thread(target=self._free_run, name="sim-free-run", daemon=True)
             loop.start()
@@ -234,6 +254,20 @@ class Simulator(Service):
             spare = batch / self.cfg.physics_rate - (time.monotonic() - t0)
             if spare > 0:
                 self._stop.wait(spare)
+
+    def _heartbeat(self) -> None:
+        """Publish the measured robot state while physics is idle (see the module's docstring)."""
+        self.loaded.wait()
+        period = self.cfg.state_heartbeat
+        while not self._stop.wait(period / 2):
+            with self.lock:
+                if self.world is None or self.world.robot is None:
+                    continue
+                if time.monotonic() - self._state_at < period:
+                    continue
+                header = common_pb2.Header(stamp_ns=self._sim_ns(), seq=self._seq, frame_id="yumi_base")
+                self.state_pub.put(self._robot_state(header))
+                self._state_at = time.monotonic()
 
     def stop(self) -> None:
         self._stop.set()
@@ -271,11 +305,12 @@ class Simulator(Service):
             self._rtf = steps / self.cfg.physics_rate / wall
         self.clock_pub.put(self._clock())
         self.state_pub.put(self._robot_state())
+        self._state_at = time.monotonic()
 
-    def _robot_state(self) -> motion_pb2.RobotState:
+    def _robot_state(self, header: common_pb2.Header | None = None) -> motion_pb2.RobotState:
         state = self.world.robot_state()
         kinds = {"open": 0, "pinch": 1, "cage": 2}
-        msg = motion_pb2.RobotState(header=self._header("yumi_base"))
+        msg = motion_pb2.RobotState(header=header if header is not None else self._header("yumi_base"))
         for arm in ("left", "right"):
             s = state[arm]
             getattr(msg, f"{arm}_position").values.extend(s["position"].tolist())
