@@ -10,10 +10,13 @@ COPY docker/.wheels /wheels
 RUN python3 -m venv /opt/venv \
  && /opt/venv/bin/pip install --no-cache-dir --no-index --find-links /wheels -r /wheels/requirements.txt -c /wheels/constraints.txt \
  && /opt/venv/bin/pip uninstall -y -q pip \
+ && rm -rf /opt/venv/lib/python3*/site-packages/pybullet_data /opt/venv/lib/python3*/site-packages/pybullet_envs \
+           /opt/venv/lib/python3*/site-packages/pybullet_examples /opt/venv/lib/python3*/site-packages/pybullet_robots \
  && find /opt/venv -name __pycache__ -prune -exec rm -rf {} +
 
 FROM ${BASE_IMAGE}
-# The wheels stay in the first stage: only the installed environment is copied.
+# The wheels stay in the first stage: only the installed environment is copied (without
+# pybullet's example data and robots, 140 MB the simulator never loads: it has its own assets/).
 COPY --from=deps /opt/venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH PYTHONPATH=/opt/ltodo PYTHONUNBUFFERED=1 \
     LTODO_CONNECT=tcp/router:7447 LTODO_RUN_DIR=/var/lib/ltodo \

@@ -199,7 +199,7 @@ def test_an_episode_completes_when_a_perception_replica_is_killed_in_it(project)
             victim_instance.append(key.rsplit("/", 1)[-1])
 
     host = project.inspect(victim, "{{.Config.Hostname}}")
-    bus.subscribe_raw(f"ltodo/tap/perception/perception-{host}-*", on_exchange)
+    bus.subscribe_raw(f"ltodo/tap/perception/perception-{host}-$*", on_exchange)
     try:
         # a one-off episode container on the running deployment (`up` would stop everything
         # when the killed replica exits)
