@@ -58,6 +58,12 @@ services:
       router: { condition: service_healthy }
     restart: unless-stopped
     init: true
+    healthcheck:  # the image has no shell: the executor asks its own status queryable
+      test: ["CMD", "/usr/local/bin/executor-rs", "health"]
+      interval: 5s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
 
   simulator:
     <<: *python
@@ -126,7 +132,7 @@ services:
     volumes: ["${LTODO_RECORDINGS:-./recordings}:/recordings:ro"]
     depends_on:
       router: { condition: service_healthy }
-      executor: { condition: service_started }
+      executor: { condition: service_healthy }
       simulator: { condition: service_healthy }
       perception: { condition: service_healthy }
       topology: { condition: service_healthy }

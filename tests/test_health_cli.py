@@ -55,3 +55,16 @@ def test_an_episode_on_a_stack_that_is_not_ready_says_what_is_missing_and_starts
         "not ready on" in proc.stderr and "executor, simulator, perception, topology, policy" in proc.stderr
     )
     assert not (tmp_path / "stack.json").exists() and not (tmp_path / "logs").exists()
+
+
+def test_the_executor_answers_its_own_healthcheck(router, executor, executor_bin):
+    """`executor-rs health`: the executor image's healthcheck (it has no shell or Python)."""
+
+    def health(*args: str) -> subprocess.CompletedProcess:
+        cmd = [str(executor_bin), "health", "--connect", router, *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+    ok = health("--instance", "executor-test")
+    assert ok.returncode == 0 and "executor-test READY" in ok.stdout, ok.stderr
+    other = health("--instance", "executor-other", "--timeout-ms", "1000")
+    assert other.returncode == 1 and "no reply on ltodo/status/executor/executor-other" in other.stderr

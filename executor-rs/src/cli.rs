@@ -41,6 +41,19 @@ pub enum Command {
         #[arg(long)]
         request: PathBuf,
     },
+    /// Exit 0 when the executor (`LTODO_INSTANCE` or `--instance`) answers READY on its status
+    /// key, else 1 with the reason: the healthcheck of a container with no shell.
+    Health {
+        /// Zenoh endpoint(s) to connect to (default: `LTODO_CONNECT`).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Instance to ask (default: `LTODO_INSTANCE`, else this process's default name).
+        #[arg(long)]
+        instance: Option<String>,
+        /// Milliseconds to wait for the answer.
+        #[arg(long, default_value_t = 3000)]
+        timeout_ms: u64,
+    },
     /// Decode and re-encode every `<full.Name>.bin` protobuf vector of a directory.
     Codec {
         /// Directory with `<full.Name>.bin` files.
@@ -280,6 +293,31 @@ fn plan(request: &std::path::Path) -> ExitCode {
     }
 }
 
+fn health(connect: Vec<String>, instance: Option<String>, timeout_ms: u64) -> ExitCode {
+    let overrides = Overrides {
+        connect,
+        instance,
+        ..Overrides::default()
+    };
+    let config = match NodeConfig::resolve(|k| std::env::var(k).ok(), &overrides) {
+        Ok(config) => config,
+        Err(e) => {
+            eprintln!("executor-rs health: bad configuration: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    match node::health(&config, std::time::Duration::from_millis(timeout_ms)) {
+        Ok(status) => {
+            println!("{} READY", status.instance);
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("executor-rs health: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn codec(input: &std::path::Path, output: &std::path::Path) -> ExitCode {
     match codec::roundtrip_dir(input, output) {
         Ok(n) => {
@@ -303,6 +341,11 @@ pub fn main_with(cli: Cli) -> ExitCode {
         Command::Run(args) => run(args),
         Command::Plan { request } => plan(&request),
         Command::Codec { input, output } => codec(&input, &output),
+        Command::Health {
+            connect,
+            instance,
+            timeout_ms,
+        } => health(connect, instance, timeout_ms),
         Command::Bench(args) => bench::main(&args),
     }
 }

@@ -124,6 +124,40 @@ pub fn zenoh_config(config: &NodeConfig) -> anyhow::Result<zenoh::Config> {
     Ok(zc)
 }
 
+/// Asks the status queryable of the executor `config.instance` (through `config.connect`, with the
+/// same credentials as `run`) and returns its answer when it says READY, else why not: what a
+/// container healthcheck needs, in an image that has no shell or Python to run `ltodo health`.
+pub fn health(config: &NodeConfig, timeout: Duration) -> anyhow::Result<msgs::ServiceStatus> {
+    let key = registry::resolve_key(registry::KEY_STATUS, "executor", &config.instance);
+    let session: Session = zenoh::open(zenoh_config(config)?)
+        .wait()
+        .map_err(|e| anyhow!("cannot reach {:?}: {e}", config.connect))?;
+    let replies = session
+        .get(key.as_str())
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| anyhow!("query {key}: {e}"));
+    let mut answer = Err(anyhow!("no reply on {key} within {timeout:?}"));
+    if let Ok(replies) = replies {
+        while let Ok(reply) = replies.recv() {
+            answer = match reply.result() {
+                Ok(sample) => msgs::ServiceStatus::decode(sample.payload().to_bytes().as_ref())
+                    .map_err(|e| anyhow!("{key}: undecodable status: {e}")),
+                Err(e) => Err(anyhow!("{key}: error reply: {:?}", e.payload().to_bytes())),
+            };
+            if answer.is_ok() {
+                break;
+            }
+        }
+    }
+    let _ = session.close().wait();
+    let status = answer?;
+    if status.state != msgs::ServiceState::Ready as i32 {
+        anyhow::bail!("{key}: state {} (not READY)", status.state);
+    }
+    Ok(status)
+}
+
 pub(crate) fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)

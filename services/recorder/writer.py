@@ -83,11 +83,12 @@ class _BoundedQueue:
                 self._cond.notify()
             return True
 
-    def take_all(self) -> list[_Item | None]:
-        """Everything queued, in order, waiting until there is something."""
+    def take_all(self, timeout: float | None = None) -> list[_Item | None]:
+        """Everything queued, in order, waiting until there is something (or ``timeout`` s have
+        passed: then an empty list)."""
         with self._cond:
-            while not self._items:
-                self._cond.wait()
+            if not self._items:
+                self._cond.wait_for(lambda: bool(self._items), timeout)
             items = list(self._items)
             self._items.clear()
             self._bytes = 0
@@ -95,6 +96,12 @@ class _BoundedQueue:
 
     def __len__(self) -> int:
         return len(self._items)
+
+
+#: seconds an episode's file stays open after the policy's final status, for the replies still on
+#: their way; the answer to the episode query closes it at once
+EPISODE_LINGER_S = 3.0
+EPISODE_QUERY_KEY = "ltodo/policy/episode"
 
 
 def _stamp_of(msg_type: type[Message], data: bytes, default: int) -> int:
@@ -143,6 +150,10 @@ class RecordingWriter:
         self.code = mcap_file.git_commit()
         self.models = mcap_file.model_hashes()
         self.episode_id = 0
+        self._ended: set[int] = set()  # episodes whose final status closed their file
+        self._between = False  # the open file is one after an episode's end
+        self._ending_at: float | None = None  # when the ended episode's file closes (monotonic s)
+        self.linger = EPISODE_LINGER_S
         self.files: list[Path] = []  # closed files, in order
         self.messages_total = 0
         self._carried: dict[str, recorder_pb2.QueryExchange] = {}
@@ -246,7 +257,9 @@ class RecordingWriter:
 
     def _loop(self) -> None:
         while True:
-            for item in self._queue.take_all():
+            if self._ending_at is not None and time.monotonic() >= self._ending_at:
+                self._end_episode()
+            for item in self._queue.take_all(None if self._ending_at is None else 0.2):
                 if item is None:
                     return
                 try:
@@ -309,6 +322,10 @@ class RecordingWriter:
                 },
             )
         f.close()
+        if self._between and not f.messages and not dropped:
+            # nothing came between this episode's end and the next one (or the stop): no file
+            f.path.unlink(missing_ok=True)
+            return
         self.messages_total += f.messages
         self.files.append(f.path)
         if self.episode_id and self.on_episode_closed is not None:
@@ -332,9 +349,11 @@ class RecordingWriter:
                 details["scenario"], details["seed"] = request.name, str(request.seed)
             except DecodeError:
                 pass
+        self._ending_at = None
         self._close_file()
         self.episode_id = status.episode_id
         self._file = self._open({**details, "episode_id": str(status.episode_id)})
+        self._between = False
         self._recent_images.clear()
         for key in CARRIED_KEYS:
             if key in self._carried:
@@ -352,12 +371,28 @@ class RecordingWriter:
             # the policy's start marker (its request in the details) even when a restarted policy
             # counts from 1 again; a new id alone for a policy that publishes no marker
             marker = running and msg.actions == 0 and any(kv.key == "task" for kv in msg.details)
-            if msg.episode_id and running and (marker or msg.episode_id != self.episode_id):
+            fresh = msg.episode_id != self.episode_id and msg.episode_id not in self._ended
+            if msg.episode_id and running and (marker or fresh):
                 self._start_episode(msg)
             self._last_status = msg
         f = self._file
         channel = f.channel(item.key, msg_type, mcap_file.KIND_PUBLICATION)
         f.write(channel, data, item.log_time, _stamp_of(msg_type, data, item.log_time))
+        is_status = item.key == POLICY_STATUS_KEY and msg_type is policy_pb2.EpisodeStatus
+        if is_status and msg.episode_id and msg.episode_id == self.episode_id and not running:
+            # the episode query's answer and the last replies still come: close soon after
+            self._ending_at = time.monotonic() + self.linger
+
+    def _end_episode(self) -> None:
+        """The policy's final status closes the episode's file at once (its report follows), so a
+        long-running deployment (compose) has the whole episode on disk when it ends, not when the
+        next one starts; what comes after goes to a file between episodes."""
+        self._ending_at = None
+        self._ended.add(self.episode_id)
+        self._close_file()
+        self.episode_id = 0
+        self._file = self._open({"episode_id": "0"})
+        self._between = True
 
     def _write_batch(self, item: _Item) -> None:
         batch = recorder_pb2.MessageBatch.FromString(item.data)  # type: ignore[arg-type]
@@ -386,6 +421,8 @@ class RecordingWriter:
         self._write_exchange_parts(exchange)
         if exchange.key in CARRIED_KEYS and not exchange.error:
             self._carried[exchange.key] = exchange
+        if exchange.key == EPISODE_QUERY_KEY and self._ending_at is not None:
+            self._end_episode()  # the policy answered the episode's query: nothing more of it comes
 
     def _write_exchange_parts(self, ex: recorder_pb2.QueryExchange) -> None:
         f = self._file

@@ -125,6 +125,7 @@ def run_episode(bus: FakeBus, episode_id: int, seed: int) -> None:
 
 def test_one_file_per_episode_with_metadata_and_everything_exchanged(system, tmp_path):
     bus, rec = system
+    rec.writer.linger = 600.0  # the episode's file stays open after its end until the next starts
     clock = bus.publisher("ltodo/sim/clock", sim_pb2.SimClock, batch=bus.stream_batcher("simulator", "s"))
     clock.put(sim_pb2.SimClock(setpoints_taken=5))  # before any episode
     run_episode(bus, 1, seed=7)
@@ -157,8 +158,9 @@ def test_one_file_per_episode_with_metadata_and_everything_exchanged(system, tmp
         ]
         (setpoint,) = (m.message for m in rec_file.messages("ltodo/executor/*"))
         assert isinstance(setpoint, motion_pb2.JointSetpoint) and setpoint.command_id == ep
-        # exchanges: the scenario load before the episode is carried into its file; a file goes
-        # on until the next episode starts (the first one ends with the second's scenario load)
+        # exchanges: the scenario load before the episode is carried into its file; within the
+        # linger a file goes on until the next episode starts (the first one ends with the
+        # second's scenario load)
         exchanges = rec_file.exchanges()
         keys = ["ltodo/sim/scenario", "ltodo/sim/capture", "ltodo/perception/trace"]
         assert [x.key for x in exchanges] == keys + (["ltodo/sim/scenario"] if ep == 1 else [])
@@ -174,11 +176,57 @@ def test_one_file_per_episode_with_metadata_and_everything_exchanged(system, tmp
 
 def test_a_restarted_policy_counting_from_one_again_still_starts_a_new_file(system):
     bus, rec = system
+    rec.writer.linger = 600.0
     run_episode(bus, 1, seed=7)
     run_episode(bus, 1, seed=9)  # episode ids are per policy process
     *_, first, second = rec.writer.close()
     assert open_recording(first).metadata["ltodo.episode"]["seed"] == "7"
     assert open_recording(second).metadata["ltodo.episode"]["seed"] == "9"
+
+
+def _closed_episode_files(rec, timeout: float = 10.0) -> list:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        files = [p for p in rec.writer.files if "-ep" in p.name]
+        if files:
+            return files
+        time.sleep(0.05)
+    return []
+
+
+def test_an_episode_file_closes_soon_after_the_final_status_with_no_next_episode(system):
+    """A long-running deployment (compose) has each episode's whole file, and its report, on disk
+    when the episode ends; what comes after goes to a file of no episode."""
+    bus, rec = system
+    rec.writer.linger = 0.2
+    run_episode(bus, 1, seed=7)
+    (ep1,) = _closed_episode_files(rec)
+    assert open_recording(ep1).metadata["ltodo.outcome"]["reason"] == "untangled"
+    assert rec.writer.episode_id == 0 and "-ep" not in rec.writer.path.name
+    run_episode(bus, 2, seed=8)
+    files = rec.writer.close()
+    assert [p.name.split("-")[2] for p in files if "-ep" in p.name] == ["ep1", "ep2"]
+    (between,) = [p for p in files if "-ep" not in p.name][1:]
+    assert [x.key for x in open_recording(between).exchanges()] == ["ltodo/sim/scenario"]
+
+
+def test_the_answer_to_the_episode_query_closes_the_file_at_once(system):
+    bus, rec = system
+    rec.writer.linger = 600.0
+    run_episode(bus, 1, seed=7)
+    assert not [p for p in rec.writer.files if "-ep" in p.name], "open within the linger"
+    exchange = recorder_pb2.QueryExchange(
+        key="ltodo/policy/episode",
+        service="policy",
+        instance="p-1",
+        request_type="ltodo_msgs.EpisodeRequest",
+        request=policy_pb2.EpisodeRequest().SerializeToString(),
+        reply_type="ltodo_msgs.EpisodeStatus",
+        reply=episode_status(1, policy_pb2.EPISODE_OUTCOME_SUCCEEDED).SerializeToString(),
+    )
+    rec.writer.offer_exchange(exchange)
+    (ep1,) = _closed_episode_files(rec)
+    assert "ltodo/policy/episode" in [x.key for x in open_recording(ep1).exchanges()]
 
 
 def test_frames_and_traces_in_foxglove_schemas_open_with_plain_mcap(system):
