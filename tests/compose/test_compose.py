@@ -252,3 +252,76 @@ def test_image_sizes_and_no_cuda_in_the_serving_image():
     ).stdout
     assert listing.strip() == "", f"CUDA or torch libraries in the serving image:\n{listing}"
     assert sizes["ltodo-executor:dev"] < 120, sizes
+
+
+def test_an_executor_container_killed_mid_primitive_and_started_again_the_episode_goes_on(project):
+    """The executor container is SIGKILLed 300 setpoints into the episode's first primitive and
+    started again (docker start): the policy sees the executor lost, waits, looks afresh (a new
+    frame) and the episode runs to its end; the new executor's first setpoint is the measured
+    state (no jump), as in tests/test_executor_restart.py for the local stack."""
+    import numpy as np
+
+    from ltodo_msgs import policy_pb2
+
+    def joints(msg) -> np.ndarray:
+        return np.array([*msg.left_position.values, *msg.right_position.values])
+
+    project.env["LTODO_MAX_ACTIONS"] = "2"
+    project.up(list(SERVICES))
+    project.wait_healthy(
+        ["executor", "simulator", "perception", "topology", "policy", "recorder"], timeout=400
+    )
+    (executor,) = project.containers("executor")
+    bus = _bus(project)
+    lock = threading.Lock()
+    first: list[int] = []
+    streamed = [0]
+    killed = threading.Event()
+    measured: list[tuple[int, np.ndarray]] = []
+    after: list[tuple[int, motion_pb2.JointSetpoint]] = []
+    decisions: list[policy_pb2.PolicyDecision] = []
+
+    def on_setpoint(msg: motion_pb2.JointSetpoint, _key: str) -> None:
+        with lock:
+            if killed.is_set():
+                after.append((time.time_ns(), msg))
+                return
+            first[:] = first or [msg.command_id]
+            if msg.command_id == first[0]:
+                streamed[0] += 1
+                if streamed[0] == 300:
+                    project.kill(executor)
+                    killed.set()
+
+    def on_state(msg: motion_pb2.RobotState, _key: str) -> None:
+        with lock:
+            measured.append((time.time_ns(), joints(msg)))
+
+    def restart_when_killed() -> None:
+        if killed.wait(900):
+            subprocess.run(["docker", "start", executor], check=True, capture_output=True)
+
+    bus.subscribe("ltodo/executor/setpoint", motion_pb2.JointSetpoint, on_setpoint)
+    bus.subscribe("ltodo/sim/robot_state", motion_pb2.RobotState, on_state)
+    bus.subscribe("ltodo/policy/decision", policy_pb2.PolicyDecision, lambda m, _k: decisions.append(m))
+    restarter = threading.Thread(target=restart_when_killed, daemon=True)
+    restarter.start()
+    try:
+        proc = project.run("run", "--rm", "episode", timeout=1500, check=False)
+        out = proc.stdout + proc.stderr
+    finally:
+        bus.close()
+    assert killed.is_set(), "the first primitive streamed 300 setpoints and the executor was killed"
+    assert "ground truth:" in out, out[-6000:]
+    branches = [d.branch for d in decisions]
+    assert "executor_lost" in branches and "resume" in branches, branches
+    resume = branches.index("resume")
+    assert branches[resume + 1] == "observe", branches[resume:]
+    assert decisions[resume + 1].frame_stamp_ns > decisions[branches.index("executor_lost")].frame_stamp_ns
+    mine = [(t, sp) for t, sp in after if sp.command_id != first[0]]
+    assert mine, "the restarted executor streamed the next primitive"
+    t_first, sp = mine[0]
+    where = [q for t, q in measured if t < t_first][-1]
+    jump = float(np.max(np.abs(joints(sp) - where)))
+    print(f"first setpoint after the restart: {jump:.6f} rad from the measured state")
+    assert jump < 1e-3, jump
