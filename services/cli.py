@@ -1,6 +1,7 @@
 """The ``ltodo`` command line.
 
 ltodo episode            untangle a simulated cable on a local stack (started and stopped for you)
+ltodo experiment        every experiment of the paper (Tables 6-10) and the command that runs it here
 ltodo experiment untangle --tier D1|D2|D3 --trials N --seed S   scored episodes -> EXPERIMENTS.md
 ltodo experiment inspect --tier A1|A2|A3 --trials N --seed S [--tracer T]   inspection, the same
 ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
@@ -363,6 +364,9 @@ def _experiment_args_ok(args: argparse.Namespace, tiers: Mapping[str, object], d
     budget filled in when not given); says what is wrong on stderr."""
     if args.max_actions is None:
         args.max_actions = default_actions
+    if args.tier is None:
+        print(f"ltodo experiment: --tier is required; tiers: {', '.join(tiers)}", file=sys.stderr)
+        return False
     if args.tier not in tiers:
         print(f"ltodo experiment: unknown tier {args.tier!r}; tiers: {', '.join(tiers)}", file=sys.stderr)
         return False
@@ -423,9 +427,36 @@ def cmd_experiment_inspect(args: argparse.Namespace) -> int:
     return _run_experiment(args, run, I.table, write)
 
 
+#: the paper's experiments (appendix Tables 6-10): what reproduces each here, and where it writes
+EXPERIMENTS = (
+    ("tracing unseen cables", "Table 6", "ltodo bench tracing --tiers unseen", "BENCHMARKS.md"),
+    ("multi-cable inspection", "Table 7", "ltodo experiment inspect --tier A1|A2|A3", "EXPERIMENTS.md"),
+    (
+        "learning from one demonstration",
+        "Table 8",
+        "not built yet (ltodo/policy/demo.py maps a demo; no robot task)",
+        "-",
+    ),
+    ("knot detection", "Table 9", "ltodo bench knots", "BENCHMARKS.md"),
+    ("untangling", "Table 10", "ltodo experiment untangle --tier D1|D2|D3", "EXPERIMENTS.md"),
+)
+
+
+def list_experiments() -> str:
+    """The table `ltodo experiment` prints without a kind."""
+    rows = [("EXPERIMENT", "PAPER", "COMMAND", "WRITES"), *EXPERIMENTS]
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    return "\n".join(
+        "  ".join(c.ljust(w) for c, w in zip(r[:3], widths, strict=True)) + "  " + r[3] for r in rows
+    )
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from ltodo.experiments import untangling as U
 
+    if args.kind is None:
+        print(list_experiments())
+        return 0
     if args.kind == "inspect":
         return cmd_experiment_inspect(args)
     from services.experiment import run_experiment, write_results
@@ -605,11 +636,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_health)
 
     p = sub.add_parser("experiment", help="seeded episodes over a tier, scored -> EXPERIMENTS.md")
-    p.add_argument("kind", choices=["untangle", "inspect"])
+    p.add_argument(
+        "kind",
+        nargs="?",
+        choices=["untangle", "inspect"],
+        help="without one: every experiment and its command",
+    )
     stack_args(p)
     p.add_argument(
         "--tier",
-        required=True,
+        default=None,
         help="untangle: D1 (overhand, figure8), D2 (knot_distractors), D3 (two_knots); "
         "inspect: A1 (multi2), A2 (multi3), A3 (multi4)",
     )

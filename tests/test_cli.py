@@ -135,12 +135,31 @@ def _experiment_args(*argv: str):
         (["inspect", "--tier", "D1"], "unknown tier 'D1'; tiers: A1, A2, A3"),
         (["untangle", "--tier", "D1", "--trials", "0"], "--trials and --max-actions must be >= 1"),
         (["inspect", "--tier", "A1", "--max-actions", "0"], "--trials and --max-actions must be >= 1"),
+        (["untangle"], "--tier is required; tiers: D1, D2, D3"),
     ],
 )
 def test_experiment_arguments_are_checked_before_any_stack_starts(argv, error, monkeypatch, capsys):
     monkeypatch.setattr(cli, "_with_stack", lambda *a: pytest.fail("a stack was started"))
     assert cli.main(["experiment", *argv]) == 2
     assert capsys.readouterr().err == f"ltodo experiment: {error}\n"
+
+
+def test_experiment_without_a_kind_lists_every_experiment_with_its_command(monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_with_stack", lambda *a: pytest.fail("a stack was started"))
+    assert cli.main(["experiment"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["EXPERIMENT", "PAPER", "COMMAND", "WRITES"]
+    tables = [line.split("Table ")[1].split()[0] for line in lines[1:]]
+    assert tables == ["6", "7", "8", "9", "10"]
+    for line in lines[1:]:
+        command = line.split("  ")
+        assert any(c.strip().startswith(("ltodo ", "not built")) for c in command), line
+    # each listed command is one this CLI runs
+    for _name, _table, command, _out in cli.EXPERIMENTS:
+        words = command.split()
+        if words[0] == "ltodo":
+            known = cli.BENCHMARKS if words[1] == "bench" else {"untangle", "inspect"}
+            assert words[1] in ("bench", "experiment") and words[2] in known, command
 
 
 @pytest.mark.parametrize(("kind", "tier", "default"), [("untangle", "D2", 12), ("inspect", "A3", 2)])
