@@ -1,7 +1,7 @@
 """The ``ltodo`` command line.
 
 ltodo episode            untangle a simulated cable on a local stack (started and stopped for you)
-ltodo experiment        every experiment of the paper (Tables 6-10) and the command that runs it here
+ltodo experiment         every experiment of the paper (Tables 6-10) and the command that runs it here
 ltodo experiment untangle --tier D1|D2|D3 --trials N --seed S   scored episodes -> EXPERIMENTS.md
 ltodo experiment inspect --tier A1|A2|A3 --trials N --seed S [--tracer T]   inspection, the same
 ltodo up [--detach]      start router, executor and services; Ctrl-C or `ltodo down` stops them
