@@ -208,3 +208,15 @@ def stack_runner(executor_bin: Path) -> Callable[..., AbstractContextManager]:
     own, so a module fixture can keep the stack for all its tests or stop it before reading what
     it recorded."""
     return _whole_stack
+
+
+def answered_twice(exchanges: list) -> list[tuple[str, str]]:
+    """Pairs of replicas that answered the same request at once (within 1 s) in a recording's
+    exchanges: a request served twice, which balancing must never do (tests/test_balance.py,
+    tests/compose)."""
+    out = []
+    for i, a in enumerate(exchanges):
+        for b in exchanges[i + 1 :]:
+            if a.request == b.request and abs(a.received_ns - b.received_ns) < 1e9:
+                out.append((a.instance, b.instance))
+    return out

@@ -18,6 +18,7 @@ from services.runtime.bus import BusError, NoReply, ZenohBus
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Service, ServiceContext, start
 from services.runtime.registry import DEFAULT_REGISTRY, Declaration, Registry
+from tests.conftest import answered_twice
 
 KEY = "test/work"
 
@@ -308,11 +309,4 @@ def test_an_episode_completes_when_a_perception_replica_is_killed_in_it(tmp_path
     assert all(x.error == "" for x in traces)
     after = [x for x in traces if x.received_ns > killed_at[0]]
     assert after and {x.instance for x in after} == {"perception-2"}
-    requests = [x.request.SerializeToString() for x in traces]
-    starts = [x.received_ns for x in traces]
-    # answered twice would be the same request served by two replicas at once
-    assert not any(
-        requests[i] == requests[j] and abs(starts[i] - starts[j]) < 1e9
-        for i in range(len(traces))
-        for j in range(i + 1, len(traces))
-    )
+    assert answered_twice(traces) == [], "a request answered twice"

@@ -20,6 +20,7 @@ import pytest
 from ltodo_msgs import motion_pb2, trace_pb2
 from services import launcher
 from services.compose import Compose, docker_ready
+from tests.conftest import answered_twice
 
 pytestmark = pytest.mark.compose
 
@@ -214,13 +215,7 @@ def test_an_episode_completes_when_a_perception_replica_is_killed_in_it(project)
     assert all(x.error == "" for x in traces)
     after = [x for x in traces if x.received_ns > killed_at[0]]
     assert after and victim_instance[0] not in {x.instance for x in after}
-    requests = [x.request.SerializeToString() for x in traces]
-    starts = [x.received_ns for x in traces]
-    assert not any(
-        requests[i] == requests[j] and abs(starts[i] - starts[j]) < 1e9
-        for i in range(len(traces))
-        for j in range(i + 1, len(traces))
-    ), "a request answered twice"
+    assert answered_twice(traces) == [], "a request answered twice"
 
 
 def test_image_sizes_and_no_cuda_in_the_serving_image():
