@@ -48,8 +48,10 @@ class _Replicas:
         self.hold.wait(5)
         return [common_pb2.KeyValue(key=name)]
 
-    def querier(self, refresh: float = 60.0) -> BalancedQuerier:
-        return BalancedQuerier(KEY, self.query, self.tokens, NoReply, refresh=refresh)
+    def querier(self, refresh: float = 60.0, patience: float = 0.0, **kw) -> BalancedQuerier:
+        return BalancedQuerier(
+            KEY, self.query, self.tokens, NoReply, refresh=refresh, patience=patience, **kw
+        )
 
 
 def test_sequential_queries_take_turns():
@@ -100,6 +102,55 @@ def test_no_replica_answering_at_all_says_which_were_tried():
     r.fail_with = {"w-1": NoReply, "w-2": NoReply}
     with pytest.raises(NoReply, match="tried w-1, w-2"):
         r.querier().query(None, common_pb2.KeyValue)
+
+
+class _Clock:
+    """A clock that only moves when the querier sleeps."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+def test_tokens_that_vanish_for_a_moment_are_waited_for_within_the_patience():
+    """A router mesh stalls when a cut-off host's link times out, and the live replicas' tokens
+    can be missing for seconds: the query waits for one to show again instead of failing."""
+    r = _Replicas(["w-1", "w-2"])
+    r.fail_with = {"w-1": NoReply}
+    clock = _Clock()
+    missing_until = 3.0
+
+    def tokens() -> list[str]:  # after w-1's silence, no token at all for 3 s, then w-2's
+        if "w-1" in r.fail_with and clock.now < missing_until and clock.now > 0:
+            return []
+        return r.tokens()
+
+    q = BalancedQuerier(
+        KEY, r.query, tokens, NoReply, refresh=60.0, clock=clock, sleep=clock.sleep, patience=10.0
+    )
+    q.instances()  # seen: w-1 and w-2
+    r.alive["w-2"] = True
+    q._turn = iter([0] * 100)  # w-1 first
+    clock.now = 0.5
+    assert q.query(None, common_pb2.KeyValue).key == "w-2"
+    assert r.work == {"w-1": 0, "w-2": 1} and r.plain == 0, "answered once, never on the plain key"
+    assert clock.now >= missing_until
+
+
+def test_replicas_seen_before_and_gone_for_longer_than_the_patience_fail_the_query():
+    r = _Replicas(["w-1"])
+    clock = _Clock()
+    q = r.querier(refresh=0.0, patience=5.0, clock=clock, sleep=clock.sleep)
+    assert q.query(None, common_pb2.KeyValue).key == "w-1"
+    r.alive["w-1"] = False  # its token is gone: not asked, and not the plain key either
+    with pytest.raises(NoReply, match="no replica of test/work live for 5.0 s"):
+        q.query(None, common_pb2.KeyValue, timeout=5.0)
+    assert 5.0 <= clock.now < 6.0 and r.plain == 0
 
 
 def test_without_replica_tokens_the_key_itself_is_queried():

@@ -13,7 +13,6 @@ import time
 import pytest
 
 from ltodo_msgs import health_pb2, motion_pb2, sim_pb2
-from services.runtime.bus import BusError
 from services.runtime.node import EXIT_REGISTRY
 from services.runtime.registry import DEFAULT_REGISTRY
 from services.simulator.world.robot import HOME
@@ -31,24 +30,13 @@ def _start(router: str, *extra: str) -> subprocess.Popen:
     )
 
 
-def _wait_ready(bus, timeout=HANG):
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            (s,) = bus.query("ltodo/status/perception/p-1", None, health_pb2.ServiceStatus, timeout=0.5)
-            return s
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_service_stops_cleanly_on_signal(router, bus, sig):
     proc = _start(router)
     try:
-        status = _wait_ready(bus)
-        assert status.state == health_pb2.SERVICE_STATE_READY
+        # its status answers STARTING while it loads its networks, then READY
+        status = wait_ready(bus, "ltodo/status/perception/p-1", HANG)
+        assert status.state == health_pb2.SERVICE_STATE_READY and status.instance == "p-1"
         # the token may reach the router after the status queryable: wait for it
         deadline = time.monotonic() + HANG
         while not bus.alive("ltodo/alive/perception/*") and time.monotonic() < deadline:

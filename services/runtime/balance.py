@@ -18,8 +18,12 @@ one replica of its choosing with :class:`BalancedQuerier`:
   silent one is left out for ``refresh`` seconds (unless no other is left); an error *reply* is
   an answer and is not retried (the replica did the work and refused). A replica that is only
   slower than the timeout may still finish its copy: answered once, worked twice;
-- with no replica known (a process that publishes no token, an old deployment) the query goes to
-  ``<key>`` itself, as before.
+- when no untried replica is known, but replicas were seen before, the querier looks again for
+  up to ``patience`` seconds (default: the query's timeout) before it gives up: tokens can vanish
+  for a moment while replicas are fine (a mesh of routers stalls for seconds when the link to a
+  cut-off host times out; tests/test_mesh.py lost requests to that before);
+- with no replica ever known (a process that publishes no token, an old deployment) the query
+  goes to ``<key>`` itself, as before.
 
 The choice lives in the querying process; nothing is shared between queriers, which is enough for
 the few clients of this system (the policy, the tools).
@@ -58,10 +62,13 @@ class BalancedQuerier:
         no_answer: type[Exception],
         refresh: float = REFRESH,
         clock: Callable[[], float] = time.monotonic,
+        patience: float | None = None,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         self.key = key
         self._query, self._alive, self._no_answer = query, alive, no_answer
-        self.refresh, self.clock = refresh, clock
+        self.refresh, self.clock, self.patience, self._sleep = refresh, clock, patience, sleep
+        self._seen = False  # replicas were known once: their tokens missing is a moment, not a fact
         self._lock = threading.Lock()
         self._instances: list[str] = []
         self._asked = -float("inf")
@@ -81,6 +88,7 @@ class BalancedQuerier:
             names = sorted({k.rsplit("/", 1)[-1] for k in self._alive()})
             with self._lock:
                 self._instances, self._asked = names, now
+                self._seen = self._seen or bool(names)
         with self._lock:
             return list(self._instances)
 
@@ -102,14 +110,27 @@ class BalancedQuerier:
         """The one reply of one replica; raises the bus's errors as a plain query would."""
         tried: set[str] = set()
         fresh = False
+        patience = timeout if self.patience is None else self.patience
+        looking_since: float | None = None
         while True:
             instance = self._choose(tried, fresh)
             if instance is None:
+                if tried or self._seen:
+                    # no untried replica known now: look again for a while before giving up
+                    now = self.clock()
+                    looking_since = now if looking_since is None else looking_since
+                    if now - looking_since < patience:
+                        self._sleep(0.25)
+                        fresh = True
+                        continue
                 if tried:  # every live replica was tried and none answered
                     raise self._no_answer(
                         f"no replica of {self.key} answered (tried {', '.join(sorted(tried))})"
                     )
+                if self._seen:
+                    raise self._no_answer(f"no replica of {self.key} live for {patience:.1f} s")
                 return self._query(self.key, request, reply_type, timeout=timeout)[0]
+            looking_since = None
             try:
                 (reply,) = self._query(replica_key(self.key, instance), request, reply_type, timeout=timeout)
             except self._no_answer:
