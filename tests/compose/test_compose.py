@@ -180,27 +180,29 @@ def test_in_a_secure_deployment_only_the_policy_commands_the_executor(project, t
 
 
 def test_an_episode_completes_when_a_perception_replica_is_killed_in_it(project):
-    """Two perception replicas; one is SIGKILLed once it has answered a trace of the episode (a
-    request in its tap); the episode still runs to its end, and its recording shows every trace
+    """Two perception replicas; the one that answers the episode's first trace (its tap) is
+    SIGKILLed then; the episode still runs to its end, and its recording shows every trace
     answered once, none by the dead replica after the kill."""
     from services.recorder.reader import open_recording
 
     project.env["LTODO_MAX_ACTIONS"] = "2"
     project.up(list(SERVICES), scale={"perception": 2})
     project.wait_healthy(["simulator", "perception", "topology", "policy", "recorder"], timeout=400)
-    victim = project.containers("perception")[0]
+    # the replica that answers the episode's first trace is killed (which one does is the
+    # balancer's choice), so the rest of the episode's traces must go to the other
+    by_host = {project.inspect(c, "{{.Config.Hostname}}"): c for c in project.containers("perception")}
     bus = _bus(project)
     killed_at: list[int] = []
     victim_instance: list[str] = []
 
     def on_exchange(_data: bytes, key: str, received_ns: int) -> None:
         if not killed_at:
-            project.kill(victim)
+            instance = key.rsplit("/", 1)[-1]
+            project.kill(by_host[instance.removeprefix("perception-").rsplit("-", 1)[0]])
             killed_at.append(received_ns)
-            victim_instance.append(key.rsplit("/", 1)[-1])
+            victim_instance.append(instance)
 
-    host = project.inspect(victim, "{{.Config.Hostname}}")
-    bus.subscribe_raw(f"ltodo/tap/perception/perception-{host}-$*", on_exchange)
+    bus.subscribe_raw("ltodo/tap/perception/*", on_exchange)
     try:
         # a one-off episode container on the running deployment (`up` would stop everything
         # when the killed replica exits)
