@@ -76,13 +76,22 @@ class EpisodeReport:
     details: dict[str, str] = field(default_factory=dict)
 
 
+class EpisodeStop(Exception):
+    """Raised by :meth:`Policy._finish` to end an episode; carries its report."""
+
+    def __init__(self, report: EpisodeReport) -> None:
+        super().__init__(report.reason)
+        self.report = report
+
+
 class Policy(abc.ABC):
     """One task's decision loop over :class:`Ports`.
 
     A policy that moves the cable runs each primitive through :meth:`_run_primitive`, so every
     task counts actions, times them and says their outcomes alike, and says each decision with
     :meth:`_decide`; it then sets ``ports``, ``actions``, ``compute``, ``step``, ``frame_stamp``
-    and ``decisions`` in :meth:`run` and defines :meth:`_finish`."""
+    and ``decisions`` in :meth:`run`, ends the episode with :meth:`_finish` wherever it is, and
+    returns the report of the :class:`EpisodeStop` that raises."""
 
     task: ClassVar[str]
     default_actions: ClassVar[int] = 10
@@ -117,9 +126,37 @@ class Policy(abc.ABC):
         self.executor_wait = spec.executor_wait or self.default_executor_wait
         self.interruptions = 0
 
-    def _finish(self, outcome: str, reason: str, message: str) -> NoReturn:
-        """End the episode (defined by the policies that run primitives)."""
-        raise NotImplementedError(f"{type(self).__name__} cannot end an episode early")
+    def _finish(
+        self,
+        outcome: str,
+        reason: str,
+        message: str,
+        *,
+        verified: bool = False,
+        details: dict[str, str] | None = None,
+    ) -> NoReturn:
+        """End the episode from anywhere in the loop: say it (``done`` when it succeeded, else
+        ``stop``) and raise :class:`EpisodeStop` with the report, which :meth:`run` returns.
+        :meth:`_report_details` adds what the task keeps beside ``details``."""
+        self._decide(
+            "done" if outcome == "succeeded" else "stop", f"{reason}: {message}", details=details or {}
+        )
+        raise EpisodeStop(
+            EpisodeReport(
+                outcome=outcome,
+                reason=reason,
+                actions=self.actions,
+                message=message,
+                verified=verified,
+                compute_seconds=self.compute,
+                decisions=self.decisions,
+                details={**self._report_details(), **(details or {})},
+            )
+        )
+
+    def _report_details(self) -> dict[str, str]:
+        """Task-specific details every report of the episode carries (none by default)."""
+        return {}
 
     def _run_primitive(self, branch: str, reason: str, action: Action, since: float, **kw) -> MotionOutcome:
         """Decide ``action`` (a ``branch`` decision with ``reason`` and ``kw``), run it and record

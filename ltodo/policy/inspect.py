@@ -38,7 +38,7 @@ import numpy as np
 
 from ltodo.perception.adapters import Adapter, AdapterParams, find_adapters
 from ltodo.policy.actions import Perturbation
-from ltodo.policy.base import EpisodeReport, EpisodeSpec, Policy, Ports, register
+from ltodo.policy.base import EpisodeReport, EpisodeSpec, EpisodeStop, Policy, Ports, register
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
 from ltodo.policy.ports import CableTrace, Decision, Frame, Traced
 
@@ -121,12 +121,6 @@ class Look:
         return min(base, 0.5) if self.doubts else base
 
 
-class _Stop(Exception):
-    def __init__(self, report: EpisodeReport) -> None:
-        super().__init__(report.reason)
-        self.report = report
-
-
 def arc_length(path: np.ndarray) -> np.ndarray:
     """Cumulative arc length (px) at each point of ``path`` (N, 2)."""
     if len(path) < 2:
@@ -183,7 +177,7 @@ class Inspect(Policy):
                     self._answer(look, sure=False, why=why)
                 if not self._perturb(look):
                     self._answer(look, sure=False, why="no perturbation near the doubt could be reached")
-        except _Stop as stop:
+        except EpisodeStop as stop:
             return stop.report
 
     def _no_more_looks(self) -> str:
@@ -195,22 +189,6 @@ class Inspect(Policy):
         if self.ports.clock() - self.t_start > self.time_limit:
             return f"over {self.time_limit:.0f} s"
         return ""
-
-    def _finish(self, outcome: str, reason: str, message: str, details: dict | None = None) -> NoReturn:
-        self._decide(
-            "done" if outcome == "succeeded" else "stop", f"{reason}: {message}", details=details or {}
-        )
-        raise _Stop(
-            EpisodeReport(
-                outcome=outcome,
-                reason=reason,
-                actions=self.actions,
-                message=message,
-                compute_seconds=self.compute,
-                decisions=self.decisions,
-                details=details or {},
-            )
-        )
 
     # --- looking ------------------------------------------------------------------------------
     def _look(self, plug: np.ndarray) -> Look:
@@ -448,5 +426,5 @@ class Inspect(Policy):
             details=details,
         )
         if sure:
-            self._finish("succeeded", "answered", f"adapter at ({details['adapter_pixel']})", details)
-        self._finish("failed", "unsure", f"no answer it can stand behind after {why}", details)
+            self._finish("succeeded", "answered", f"adapter at ({details['adapter_pixel']})", details=details)
+        self._finish("failed", "unsure", f"no answer it can stand behind after {why}", details=details)

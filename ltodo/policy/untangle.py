@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import NoReturn
 
 import numpy as np
 
@@ -44,7 +43,7 @@ from ltodo.policy.actions import (
     GraspPose,
     Perturbation,
 )
-from ltodo.policy.base import EpisodeReport, EpisodeSpec, Policy, Ports, register
+from ltodo.policy.base import EpisodeReport, EpisodeSpec, EpisodeStop, Policy, Ports, register
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
 from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, MotionOutcome, Traced
 
@@ -93,12 +92,6 @@ class UntangleParameters:
     separation_distance: float = 0.2
 
 
-class _Stop(Exception):
-    def __init__(self, report_fields: dict) -> None:
-        super().__init__(report_fields.get("reason", ""))
-        self.fields = report_fields
-
-
 @dataclass
 class _Seen:
     """One perception pass and its analysis."""
@@ -145,18 +138,11 @@ class Untangle(Policy):
             while True:
                 self._check_limits()
                 self._iterate()
-        except _Stop as stop:
-            f = stop.fields
-            return EpisodeReport(
-                outcome=f["outcome"],
-                reason=f["reason"],
-                actions=self.actions,
-                message=f.get("message", ""),
-                verified=f.get("verified", False),
-                compute_seconds=self.compute,
-                decisions=self.decisions,
-                details={"knot_type_seen": self.knot_type},
-            )
+        except EpisodeStop as stop:
+            return stop.report
+
+    def _report_details(self) -> dict[str, str]:
+        return {"knot_type_seen": self.knot_type}
 
     def _check_limits(self) -> None:
         if self.actions >= self.max_actions:
@@ -165,10 +151,6 @@ class Untangle(Policy):
             )
         if self.ports.clock() - self.t_start > self.time_limit:
             self._finish("failed", "time_limit", f"over {self.time_limit:.0f} s")
-
-    def _finish(self, outcome: str, reason: str, message: str, verified: bool = False) -> NoReturn:
-        self._decide("done" if outcome == "succeeded" else "stop", f"{reason}: {message}")
-        raise _Stop({"outcome": outcome, "reason": reason, "message": message, "verified": verified})
 
     def _iterate(self) -> None:
         self.step += 1
