@@ -4,8 +4,10 @@ Each iteration captures a frame and perceives it, then takes the first branch th
 
 1. **no start**: perception found no endpoint to trace from. Perturb the cable near the last endpoint
    seen (a seeded uniform draw in a 10 x 10 cm square) and look again.
-2. **exit**: a trace left the image (the workspace). Exposure move at the exit point, dragging the
-   cable towards the workspace centre.
+2. **exit**: a trace left the image (the workspace), or one of its ends lies at the image border
+   (where the cable runs out of view a border cut looks like an end, and a trace that stops
+   there says "endpoint": cable out of view cannot be called unknotted). Exposure move at the exit
+   point, dragging the cable towards the workspace centre.
 3. **retrace**: a trace started to follow cable it had already traced (a dense knot confuses it), or
    ran out of steps. Partial cage-pinch dilation (5 cm) where it got lost, to loosen the knot.
 4. **knot**: every trace is complete and topology finds a knot in one of the cables. Full cage-pinch
@@ -16,7 +18,9 @@ Each iteration captures a frame and perceives it, then takes the first branch th
    reveal move and a fresh perception pass must agree. When they do, stop: untangled.
 
 Choices the appendix leaves open, taken from what the project measured with perfect perception
-(``untangling-feasibility.md``): dilations of 12 cm (clean pulls; 20 cm tore the chain), a fixed
+(``untangling-feasibility.md``): dilations of 16 cm (12 cm pulls were clean there and 20 cm tore
+the chain before pulls were tension-limited; with the policy's own perception and virtual grippers,
+16 cm undid development overhand knots in 4-7 pulls where 12 cm took 6-9 or more than 12), a fixed
 *working end* (the cable is traced from the same end each time, so the cage stays between that end
 and the pinch and the same tail keeps being drawn out of the knot), re-chosen as the end nearer the
 knot when the knot type changes (two knots in series: the first one is gone), and about 12 actions.
@@ -55,7 +59,7 @@ class UntangleParameters:
     Attributes:
         max_actions: actions (primitives that moved the robot) per episode.
         time_limit: wall-clock seconds per episode (perception, planning and motion).
-        dilation_distance: full cage-pinch dilation (12 cm: clean in the feasibility runs).
+        dilation_distance: full cage-pinch dilation (16 cm: see the module docs).
         partial_distance: partial dilation after a retrace (the appendix's 5 cm).
         perturb_half_width: half the side of the perturbation's random square (10 x 10 cm).
         exposure_pull: how far an exposure move drags the exit point towards the centre.
@@ -68,6 +72,8 @@ class UntangleParameters:
             gripper bases are 6 x 5 cm: with the fingers across the cable, two hands closer than
             about 6 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
+        border_margin: pixels from the image border within which a trace's end is where the cable
+            leaves the view, not one of its ends (the exit branch).
         verify: run the verification reveal move before stopping.
         min_length_fraction: a trace shorter than this fraction of the longest trace of its cable
             has skipped cable; its "no knot" is not believed.
@@ -76,7 +82,7 @@ class UntangleParameters:
 
     max_actions: int = 12
     time_limit: float = 900.0
-    dilation_distance: float = 0.12
+    dilation_distance: float = 0.16
     partial_distance: float = 0.05
     perturb_half_width: float = 0.05
     exposure_pull: float = 0.10
@@ -86,6 +92,7 @@ class UntangleParameters:
     min_grasp_separation: float = 0.06
     into_reach_pull: float = 0.25
     max_refusals: int = 24
+    border_margin: float = 12.0
     verify: bool = True
     min_length_fraction: float = 0.8
     separation_lift: float = 0.15
@@ -165,8 +172,11 @@ class Untangle(Policy):
             self._no_start(seen)
             return
         for tr in traces:
-            if tr.termination == "edge":
+            if tr.termination == "edge" or self._at_border(seen.frame, tr.end):
                 self._exit(seen, tr)
+                return
+            if self._at_border(seen.frame, tr.start):
+                self._exit(seen, CableTrace(tr.path[::-1].copy(), "edge"))
                 return
         for tr in traces:
             if tr.termination in ("retrace", "step_limit"):
@@ -264,6 +274,12 @@ class Untangle(Policy):
             "no endpoint found to start a trace: perturb near the last endpoint seen and look again",
             (Perturbation(g, offset) for g in alternatives(grasp)),
         )
+
+    def _at_border(self, frame: Frame, pixel: np.ndarray) -> bool:
+        m = self.params.border_margin
+        h, w = frame.rgb.shape[:2]
+        x, y = float(pixel[0]), float(pixel[1])
+        return x < m or y < m or x > w - 1 - m or y > h - 1 - m
 
     def _perturb_offset(self) -> tuple[float, float, float]:
         h = self.params.perturb_half_width

@@ -17,6 +17,7 @@ from ltodo.policy.camera_model import PinholeCamera
 from ltodo.policy.ports import CableTopology, CableTrace, Frame, GraspPixel, ListLog, MotionOutcome, Traced
 
 W, H = 160, 120
+BORDER = 15  # pixels: an exposure move draws a cable end this far into view
 
 
 def look_down(centre=(0.42, 0.0), height=1.0) -> np.ndarray:
@@ -161,8 +162,12 @@ class FakeRobot:
             s.hidden_ends = False
         if isinstance(action, ExposureMove):
             for c in s.cables:
-                if c.termination == "edge":
+                inside = (c.path.min(axis=1) >= BORDER) & (c.path[:, 0] <= W - 1 - BORDER)
+                inside &= c.path[:, 1] <= H - 1 - BORDER
+                if c.termination == "edge" or not inside.all():
+                    # the cable is drawn into view: its trace ends at its end, inside the border
                     c.termination = "endpoint"
+                    c.path = c.path[inside]
                     break
         if isinstance(action, CagePinchDilation):
             for c in s.cables:

@@ -25,7 +25,7 @@ def test_knot_is_dilated_until_gone_then_verified():
     kinds = [type(a) for a in robot.done]
     assert kinds == [CagePinchDilation] * 3 + [EndpointSeparation]
     for a in robot.done[:3]:
-        assert a.distance == pytest.approx(0.12) and not a.partial
+        assert a.distance == pytest.approx(UntangleParameters().dilation_distance) and not a.partial
         assert a.cage.arm != a.pinch.arm
     assert branches(log)[:3] == ["knot", "knot", "knot"] and branches(log)[-2:] == ["verify", "done"]
     assert report.actions == 4 and len(report.compute_seconds) == 4
@@ -92,6 +92,21 @@ def test_trace_leaving_the_workspace_gets_an_exposure_move_towards_the_centre():
     # the grasp is near the exit point (image right edge = world -y)
     assert move.grasp.position[1] < -0.3
     assert report.outcome == "succeeded"
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_trace_ending_at_the_image_border_is_an_exit_not_an_end(reverse):
+    # The cable runs out of view at the left border: the tracer may call the cut an endpoint, and
+    # "no knot" from a cable partly out of view would be a false termination.
+    path = line((0, 60), (140, 60))
+    scene = FakeScene([FakeCable(path[::-1] if reverse else path)])
+    ports, robot, log = ports_for(scene)
+    report = Untangle().run(ports, SPEC)
+    move = robot.done[0]
+    assert isinstance(move, ExposureMove) and branches(log)[0] == "exit"
+    # the grasp is next to the border end (image left edge = world +y), not at the far end
+    assert move.grasp.position[1] > 0.25
+    assert branches(log)[1:] == ["verify", "done"] and report.outcome == "succeeded"
 
 
 @pytest.mark.parametrize("termination", ["retrace", "step_limit"])
