@@ -72,6 +72,8 @@ class UntangleParameters:
             gripper bases are 6 x 5 cm: with the fingers across the cable, two hands closer than
             about 6 cm collide).
         max_refusals: grasp alternatives tried per decision before falling back.
+        same_end_radius: pixels within which two traces' ends are the same cable end (the
+            shortened-trace check).
         border_margin: pixels from the image border within which a trace's end is where the cable
             leaves the view, not one of its ends (the exit branch).
         verify: run the verification reveal move before stopping.
@@ -93,6 +95,7 @@ class UntangleParameters:
     into_reach_pull: float = 0.25
     max_refusals: int = 24
     border_margin: float = 12.0
+    same_end_radius: float = 40.0
     verify: bool = True
     min_length_fraction: float = 0.8
     separation_lift: float = 0.15
@@ -139,7 +142,7 @@ class Untangle(Policy):
         self.knot_type = ""
         self.verifying = False
         self.frame_stamp = 0
-        self.lengths: dict[tuple, float] = {}
+        self.lengths: list[tuple[np.ndarray, float]] = []  # (end pixel, trace length)
         self._begin_recovery(spec)
         try:
             while True:
@@ -397,8 +400,25 @@ class Untangle(Policy):
         kinds = [t.knot_type for t in seen.topologies if t is not None]
         short = seen.short
         if short:
-            self._unclear(seen, short)
-            return
+            rest = self._trace_the_rest(seen)
+            if rest is None:
+                self._unclear(seen, short)
+                return
+            tr, topo = rest
+            others = [t for t in seen.traced.traces if not self._same_cable(t, tr)]
+            self._decide(
+                "retraced",
+                f"{short}; traced again from another endpoint: "
+                + (f"knot {topo.knot_type}" if topo.knotted else "complete, no knot"),
+                traces=[tr],
+                knot_type=topo.knot_type,
+            )
+            seen = _Seen(seen.frame, Traced([tr, *others], seen.traced.endpoints),
+                         [topo, *([None] * len(others))], [])  # fmt: skip
+            if topo.knotted:
+                self._knot(seen, 0)
+                return
+            kinds = [topo.knot_type]
         if self.verifying and self.params.verify:
             # The verification pass also reads every cable from its other end: a tracer that
             # skipped a loop from one end rarely skips the same one from the other.
@@ -444,24 +464,52 @@ class Untangle(Policy):
 
     def _shortened(self, traced: Traced) -> str:
         """Why the traces look incomplete ('' when they do not): a cable's trace much shorter than
-        the longest trace seen from either of its ends skipped cable (a loop, a knot), so "no knot"
-        cannot be trusted from it. Records the lengths for the next look."""
+        the longest trace seen from either of its ends skipped cable (a loop, a knot, or it stopped
+        at a false end inside the knot), so "no knot" cannot be trusted from it. A trace that runs
+        along a longer one (a fragment traced from a false end) is a duplicate and not judged.
+        Records the lengths for the next look."""
         why = ""
-        for tr in traced.traces:
-            if tr.termination != "endpoint":
+        complete = [t for t in traced.traces if t.termination == "endpoint"]
+        for tr in complete:
+            n = _length(tr.path)
+            if _covered(tr, [t for t in complete if t is not tr and _length(t.path) > n]):
                 continue
-            n = float(np.linalg.norm(np.diff(tr.path, axis=0), axis=1).sum())
-            key = self._cable_key(tr)
-            longest = self.lengths.get(key, 0.0)
-            self.lengths[key] = max(longest, n)
+            r = self.params.same_end_radius
+            longest = max(
+                (
+                    m
+                    for p, m in self.lengths
+                    if min(np.linalg.norm(p - tr.start), np.linalg.norm(p - tr.end)) <= r
+                ),
+                default=0.0,
+            )
+            self.lengths += [(tr.start.copy(), n), (tr.end.copy(), n)]
             if not why and longest and n < self.params.min_length_fraction * longest:
                 why = f"a trace is {n:.0f} px, the cable's longest was {longest:.0f} px: cable was skipped"
         return why
 
-    def _cable_key(self, tr: CableTrace) -> tuple:
-        """Traces of one cable share their pair of ends (in either order), on an 80 px grid."""
-        ends = [tuple(int(v) for v in np.round(p / 80.0)) for p in (tr.start, tr.end)]
-        return tuple(sorted(ends))
+    def _trace_the_rest(self, seen: _Seen) -> tuple[CableTrace, CableTopology] | None:
+        """A trace looks short: trace again from each detected endpoint that no trace starts or
+        ends at (the cable's other end, when the short trace stopped at a false one), and return
+        the first complete trace as long as the cable was seen, with its topology."""
+        r = self.params.same_end_radius
+        ends = [p for t in seen.traced.traces for p in (t.start, t.end)]
+        longest = max((m for _p, m in self.lengths), default=0.0)
+        for e in seen.traced.endpoints:
+            if any(float(np.linalg.norm(e - p)) <= r for p in ends):
+                continue
+            again = self.ports.perception.trace(seen.frame, np.asarray(e, float).reshape(1, 2))
+            if not again.traces or again.traces[0].termination != "endpoint":
+                continue
+            tr = again.traces[0]
+            if _length(tr.path) < self.params.min_length_fraction * longest:
+                continue
+            others = [t for t in seen.traced.traces if not self._same_cable(t, tr)]
+            try:
+                return tr, self.ports.topology.analyze(seen.frame, [tr, *others])
+            except ValueError:
+                continue
+        return None
 
     # --- actions ------------------------------------------------------------------------------
     def _planner(self, frame: Frame) -> GraspPlanner:
@@ -604,6 +652,25 @@ class Untangle(Policy):
         self._finish(
             "failed", "unreachable", f"{branch}: no point of the cable near the grasp could be reached"
         )
+
+
+def _dist(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)))
+
+
+def _length(path: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def _covered(trace: CableTrace, others: list[CableTrace], tol: float = 6.0, fraction: float = 0.8) -> bool:
+    """Whether ``fraction`` of the trace's points lie within ``tol`` px of one of ``others``."""
+    from scipy.spatial import cKDTree
+
+    for o in others:
+        d, _ = cKDTree(o.path).query(trace.path)
+        if float(np.mean(d <= tol)) >= fraction:
+            return True
+    return False
 
 
 def _grasp_of(action: Action | None) -> GraspPose | None:

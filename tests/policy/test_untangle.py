@@ -180,6 +180,50 @@ def test_a_trace_that_got_much_shorter_is_not_believed():
     assert unclear and "skipped" in unclear[0]
 
 
+def test_a_trace_that_stops_at_a_false_end_is_traced_again_from_the_other_end():
+    # After the first pull the tracer stops halfway, at a false end inside the knot (other ends
+    # than any trace before), and that half has no knot; the cable's other end is still detected.
+    scene = FakeScene([FakeCable(line((20, 60), (140, 60)), knots=1, dilations_per_knot=2)])
+    ports, robot, log = ports_for(scene)
+    trace, analyze = ports.perception.trace, ports.topology.analyze
+
+    def stopping(frame, starts=None):
+        out = trace(frame, starts)
+        if len(robot.done) == 1 and starts is None:
+            out.traces[0].path = out.traces[0].path[:20]
+        return out
+
+    def half_unknotted(frame, traces):
+        if len(traces[0].path) < 30:
+            return type(analyze(frame, traces))(False, "0_1", 0)
+        return analyze(frame, traces)
+
+    ports.perception.trace, ports.topology.analyze = stopping, half_unknotted
+    report = Untangle().run(ports, SPEC)
+    retraced = [d for d in log.decisions if d.branch == "retraced"]
+    assert retraced and "knot 3_1" in retraced[0].reason and "skipped" in retraced[0].reason
+    assert [type(a) for a in robot.done] == [CagePinchDilation, CagePinchDilation, EndpointSeparation]
+    assert report.outcome == "succeeded" and report.verified
+
+
+def test_a_fragment_along_a_longer_trace_is_not_a_skipped_cable():
+    # a false endpoint mid-cable gives a second trace that runs along the first one to its end
+    scene = FakeScene([FakeCable(line((20, 60), (140, 60)))])
+    ports, robot, log = ports_for(scene)
+    trace = ports.perception.trace
+
+    def with_fragment(frame, starts=None):
+        out = trace(frame, starts)
+        full = out.traces[0]
+        out.traces.append(type(full)(full.path[25:].copy(), "endpoint"))
+        return out
+
+    ports.perception.trace = with_fragment
+    report = Untangle().run(ports, SPEC)
+    assert [type(a) for a in robot.done] == [EndpointSeparation]
+    assert branches(log) == ["verify", "done"] and report.verified
+
+
 def test_distractor_cables_are_left_alone():
     knotted = FakeCable(line((20, 30), (140, 30)), knots=1, dilations_per_knot=1)
     distractor = FakeCable(line((20, 90), (140, 90)))
