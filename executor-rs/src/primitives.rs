@@ -820,7 +820,9 @@ impl<'a> Builder<'a> {
 /// The way home when the joint-space path collides: the tools of the arms that move (those whose
 /// `target` joints differ from `start`) follow a straight tool path (pieces of
 /// [`TRANSIT_STEP`]) to their poses at `target`, then one joint-space segment lands on the exact
-/// `target` joints; every segment is collision-checked. At `speed_scale` of the joint limits.
+/// `target` joints; if that collides, the way out from home to here travelled backwards; if that
+/// collides too, a sampled joint path ([`HOME_SAMPLING_TRIES`] samples, seeded). Every segment is
+/// collision-checked. At `speed_scale` of the joint limits.
 pub fn plan_home(
     ctx: &PlanContext<'_>,
     start: &[f64; ROBOT_DOFS],
@@ -853,40 +855,158 @@ pub fn plan_home(
         .and_then(|()| b.joints("home", *target, Instant::now()));
     let b = match first {
         Ok(()) => b,
-        Err(retrace) => {
-            // Then: the way out from home to here (as an approach goes), travelled backwards.
-            // Its IK starts on the home joints, so it stays on their branch; a joint-space
-            // segment at this end joins it to the current joints, away from the body.
-            let mut out = Builder::new(ctx, "home", *target);
-            out.limits = scaled_robot_limits(speed_scale);
-            out.straight_in_steps("out", &tools_of(start), TRANSIT_STEP, TRANSIT_ANGLE_STEP)
-                .map_err(|e| {
-                    Rejection::new(
-                        e.code,
-                        format!("{}; retracing from here: {}", e.message, retrace.message),
-                    )
-                })?;
-            let mut waypoints: Vec<[f64; ROBOT_DOFS]> = out
-                .segments
-                .iter()
-                .map(|seg| {
-                    let last = &out.setpoints[seg.first_setpoint + seg.setpoints - 1].position;
-                    to_joints(last)
-                })
-                .collect();
-            waypoints.pop(); // the last one is replaced by the current joints
-            let mut b = Builder::new(ctx, "home", *start);
-            b.limits = scaled_robot_limits(speed_scale);
-            for w in waypoints.iter().rev() {
-                b.joints("home", *w, Instant::now())?;
-            }
-            b.joints("home", *target, Instant::now())?;
-            b
-        }
+        Err(retrace) => match home_backwards(ctx, start, target, speed_scale, &tools_of) {
+            Ok(b) => b,
+            Err(out) => sampled_home(ctx, start, target, speed_scale).map_err(|sampled| {
+                Rejection::new(
+                    out.code,
+                    format!(
+                        "{}; retracing from here: {}; sampled joint path: {}",
+                        out.message, retrace.message, sampled.message
+                    ),
+                )
+            })?,
+        },
     };
     let plan = b.finish()?;
     check_limits(&plan.plan)?;
     Ok(plan)
+}
+
+/// The way out from home to here (as an approach goes), travelled backwards. Its IK starts on the
+/// home joints, so it stays on their branch; a joint-space segment at this end joins it to the
+/// current joints, away from the body.
+fn home_backwards<'a>(
+    ctx: &'a PlanContext<'a>,
+    start: &[f64; ROBOT_DOFS],
+    target: &[f64; ROBOT_DOFS],
+    speed_scale: f64,
+    tools_of: &dyn Fn(&[f64; ROBOT_DOFS]) -> Vec<(Side, Isometry3<f64>)>,
+) -> Result<Builder<'a>, Rejection> {
+    let mut out = Builder::new(ctx, "home", *target);
+    out.limits = scaled_robot_limits(speed_scale);
+    out.straight_in_steps("out", &tools_of(start), TRANSIT_STEP, TRANSIT_ANGLE_STEP)?;
+    let mut waypoints: Vec<[f64; ROBOT_DOFS]> = out
+        .segments
+        .iter()
+        .map(|seg| {
+            let last = &out.setpoints[seg.first_setpoint + seg.setpoints - 1].position;
+            to_joints(last)
+        })
+        .collect();
+    waypoints.pop(); // the last one is replaced by the current joints
+    let mut b = Builder::new(ctx, "home", *start);
+    b.limits = scaled_robot_limits(speed_scale);
+    for w in waypoints.iter().rev() {
+        b.joints("home", *w, Instant::now())?;
+    }
+    b.joints("home", *target, Instant::now())?;
+    Ok(b)
+}
+
+/// Joint-space step between the configurations the sampled home path checks, radians.
+pub const HOME_SAMPLING_STEP: f64 = 0.05;
+/// Longest joint move (radians, any joint) of one shortened segment of the sampled home path.
+pub const HOME_SAMPLING_MAX_JUMP: f64 = 0.4;
+/// Samples the home path search draws before it gives up.
+pub const HOME_SAMPLING_TRIES: usize = 4000;
+/// Seed of the home path search: the same stuck pose always gets the same way home.
+const HOME_SAMPLING_SEED: u64 = 0x4c54_4f44_4f;
+
+/// The last way home: a collision-free joint path found by sampling (dual RRT-connect, the
+/// `rrt` crate) in the joint space of the arms that move, within the position limits, shortened
+/// greedily (each waypoint joined to the furthest later one whose straight joint segment is free),
+/// then planned segment by segment and every segment checked like any other. Needed where a
+/// primitive left an arm on an IK branch from which both straight ways home sweep it through
+/// the body (recorded in an episode: `tests/primitives.rs`).
+fn sampled_home<'a>(
+    ctx: &'a PlanContext<'a>,
+    start: &[f64; ROBOT_DOFS],
+    target: &[f64; ROBOT_DOFS],
+    speed_scale: f64,
+) -> Result<Builder<'a>, Rejection> {
+    use rand::{Rng, SeedableRng};
+
+    let moving: Vec<usize> = (0..ROBOT_DOFS).filter(|&i| start[i] != target[i]).collect();
+    let full = |x: &[f64]| -> [f64; ROBOT_DOFS] {
+        let mut q = *start;
+        for (k, &i) in moving.iter().enumerate() {
+            q[i] = x[k];
+        }
+        q
+    };
+    let free = |x: &[f64]| ctx.collision.check(&full(x)).is_none();
+    let rng = RefCell::new(rand::rngs::StdRng::seed_from_u64(HOME_SAMPLING_SEED));
+    let sample = || -> Vec<f64> {
+        let mut rng = rng.borrow_mut();
+        moving
+            .iter()
+            .map(|&i| {
+                let l = &ARM_LIMITS[i % ARM_DOFS];
+                rng.gen_range(l.min_position..=l.max_position)
+            })
+            .collect()
+    };
+    let from: Vec<f64> = moving.iter().map(|&i| start[i]).collect();
+    let to: Vec<f64> = moving.iter().map(|&i| target[i]).collect();
+    let path = rrt::dual_rrt_connect(
+        &from,
+        &to,
+        &free,
+        sample,
+        HOME_SAMPLING_STEP,
+        HOME_SAMPLING_TRIES,
+    )
+    .map_err(|_| {
+        Rejection::new(
+            ErrorCode::Collision,
+            format!("no collision-free joint path in {HOME_SAMPLING_TRIES} samples"),
+        )
+    })?;
+    let jump = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    let segment_free = |a: &[f64], b: &[f64]| -> bool {
+        let n = (jump(a, b) / HOME_SAMPLING_STEP).ceil().max(1.0) as usize;
+        (0..=n).all(|k| {
+            let t = k as f64 / n as f64;
+            let x: Vec<f64> = a.iter().zip(b).map(|(x, y)| x + (y - x) * t).collect();
+            free(&x)
+        })
+    };
+    // Ruckig's time-synchronised segments leave the straight joint line between their ends, the
+    // more the longer they are: shortcuts are kept short, and if one still collides as planned,
+    // the path is planned through every sampled vertex instead.
+    let mut kept = vec![0];
+    while *kept.last().expect("starts with 0") < path.len() - 1 {
+        let i = *kept.last().expect("starts with 0");
+        let j = (i + 1..path.len())
+            .rev()
+            .find(|&j| {
+                j == i + 1
+                    || (jump(&path[i], &path[j]) <= HOME_SAMPLING_MAX_JUMP
+                        && segment_free(&path[i], &path[j]))
+            })
+            .expect("i + 1 is always taken");
+        kept.push(j);
+    }
+    let through = |ks: &[usize]| -> Result<Builder<'a>, Rejection> {
+        let mut b = Builder::new(ctx, "home", *start);
+        b.limits = scaled_robot_limits(speed_scale);
+        for &k in &ks[1..] {
+            let q = if k == path.len() - 1 {
+                *target
+            } else {
+                full(&path[k])
+            };
+            b.joints("home", q, Instant::now())?;
+        }
+        Ok(b)
+    };
+    through(&kept).or_else(|_| through(&(0..path.len()).collect::<Vec<_>>()))
 }
 
 fn to_joints(q: &[f64]) -> [f64; ROBOT_DOFS] {

@@ -437,3 +437,44 @@ fn home_is_reachable_after_every_primitive() {
         }
     }
 }
+
+/// Recorded in an untangling episode (D1, overhand seed 2000): after a partial dilation the right
+/// arm stood here, its joint 2 at the limit, and home was refused both ways (the joint-space path
+/// swept the fingers through the base, the straight tool path the forearm through the body), so
+/// the arm stayed in the camera's view for the rest of the episode. Home must be found from here.
+#[test]
+fn home_is_found_from_a_recorded_stuck_right_arm() {
+    use executor_rs::limits::LEFT_HOME;
+    use executor_rs::measured::MeasuredState;
+    let right = [
+        1.3731697641342977,
+        -2.5045474743400185,
+        -1.6106343155019653,
+        0.4085707849243946,
+        -0.22722791258644756,
+        -1.2495480735634636,
+        1.4411668642431479,
+    ];
+    let mut position = [0.0; ROBOT_DOFS];
+    position[..ARM_DOFS].copy_from_slice(&LEFT_HOME);
+    position[ARM_DOFS..].copy_from_slice(&right);
+    let mut supervisor = Supervisor::new(DT);
+    supervisor
+        .start_at(&MeasuredState {
+            position,
+            max_speed: 0.0,
+            grippers: [GripperAction::Open, GripperAction::Open],
+        })
+        .unwrap();
+    let home = supervisor.handle(&msgs::MotionCommand {
+        header: None,
+        command_id: 1,
+        primitive: Some(Primitive::Home(msgs::Home {
+            arm: Arm::Both as i32,
+        })),
+    });
+    let Decision::Start { motion, .. } = home else {
+        panic!("home rejected: {home:?}");
+    };
+    assert_eq!(motion.plan.last().position, robot_home().to_vec());
+}
