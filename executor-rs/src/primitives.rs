@@ -873,6 +873,9 @@ pub fn plan_home(
     Ok(plan)
 }
 
+/// Tool poses of some arms.
+type ToolPoses = Vec<(Side, Isometry3<f64>)>;
+
 /// The way out from home to here (as an approach goes), travelled backwards. Its IK starts on the
 /// home joints, so it stays on their branch; a joint-space segment at this end joins it to the
 /// current joints, away from the body.
@@ -881,7 +884,7 @@ fn home_backwards<'a>(
     start: &[f64; ROBOT_DOFS],
     target: &[f64; ROBOT_DOFS],
     speed_scale: f64,
-    tools_of: &dyn Fn(&[f64; ROBOT_DOFS]) -> Vec<(Side, Isometry3<f64>)>,
+    tools_of: &dyn Fn(&[f64; ROBOT_DOFS]) -> ToolPoses,
 ) -> Result<Builder<'a>, Rejection> {
     let mut out = Builder::new(ctx, "home", *target);
     out.limits = scaled_robot_limits(speed_scale);
@@ -911,7 +914,7 @@ pub const HOME_SAMPLING_MAX_JUMP: f64 = 0.4;
 /// Samples the home path search draws before it gives up.
 pub const HOME_SAMPLING_TRIES: usize = 4000;
 /// Seed of the home path search: the same stuck pose always gets the same way home.
-const HOME_SAMPLING_SEED: u64 = 0x4c54_4f44_4f;
+const HOME_SAMPLING_SEED: u64 = 7_447;
 
 /// The last way home: a collision-free joint path found by sampling (dual RRT-connect, the
 /// `rrt` crate) in the joint space of the arms that move, within the position limits, shortened
