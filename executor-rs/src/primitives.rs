@@ -442,6 +442,7 @@ pub struct SegmentTime {
     pub collision: Duration,
 }
 
+#[derive(Clone)]
 struct Builder<'a> {
     ctx: &'a PlanContext<'a>,
     primitive: &'static str,
@@ -857,15 +858,17 @@ pub fn plan_home(
         Ok(()) => b,
         Err(retrace) => match home_backwards(ctx, start, target, speed_scale, &tools_of) {
             Ok(b) => b,
-            Err(out) => sampled_home(ctx, start, target, speed_scale).map_err(|sampled| {
-                Rejection::new(
-                    out.code,
-                    format!(
-                        "{}; retracing from here: {}; sampled joint path: {}",
-                        out.message, retrace.message, sampled.message
-                    ),
-                )
-            })?,
+            Err(out) => {
+                sampled_home(ctx, start, target, speed_scale, &tools_of).map_err(|sampled| {
+                    Rejection::new(
+                        out.code,
+                        format!(
+                            "{}; retracing from here: {}; sampled joint path: {}",
+                            out.message, retrace.message, sampled.message
+                        ),
+                    )
+                })?
+            }
         },
     };
     let plan = b.finish()?;
@@ -909,6 +912,8 @@ fn home_backwards<'a>(
 
 /// Joint-space step between the configurations the sampled home path checks, radians.
 pub const HOME_SAMPLING_STEP: f64 = 0.05;
+/// How far the sampled home path first lifts the tools straight up, metres.
+pub const HOME_SAMPLING_LIFT: f64 = 0.05;
 /// Longest joint move (radians, any joint) of one shortened segment of the sampled home path.
 pub const HOME_SAMPLING_MAX_JUMP: f64 = 0.4;
 /// Samples the home path search draws before it gives up.
@@ -927,9 +932,30 @@ fn sampled_home<'a>(
     start: &[f64; ROBOT_DOFS],
     target: &[f64; ROBOT_DOFS],
     speed_scale: f64,
+    tools_of: &dyn Fn(&[f64; ROBOT_DOFS]) -> ToolPoses,
 ) -> Result<Builder<'a>, Rejection> {
     use rand::{Rng, SeedableRng};
 
+    // A primitive ends with the tools just over the table, where a hand may touch the base: lift
+    // them straight up first when that is possible (the search then starts clear of the contact
+    // the path check would only allow while it separates).
+    let base = {
+        let mut lift = Builder::new(ctx, "home", *start);
+        lift.limits = scaled_robot_limits(speed_scale);
+        let above: ToolPoses = tools_of(start)
+            .into_iter()
+            .map(|(side, pose)| (side, shifted(&pose, up(HOME_SAMPLING_LIFT))))
+            .collect();
+        match lift.straight("lift", &above) {
+            Ok(()) => lift,
+            Err(_) => {
+                let mut b = Builder::new(ctx, "home", *start);
+                b.limits = scaled_robot_limits(speed_scale);
+                b
+            }
+        }
+    };
+    let start = &base.q.clone();
     let moving: Vec<usize> = (0..ROBOT_DOFS).filter(|&i| start[i] != target[i]).collect();
     let full = |x: &[f64]| -> [f64; ROBOT_DOFS] {
         let mut q = *start;
@@ -997,8 +1023,7 @@ fn sampled_home<'a>(
         kept.push(j);
     }
     let through = |ks: &[usize]| -> Result<Builder<'a>, Rejection> {
-        let mut b = Builder::new(ctx, "home", *start);
-        b.limits = scaled_robot_limits(speed_scale);
+        let mut b = base.clone();
         for &k in &ks[1..] {
             let q = if k == path.len() - 1 {
                 *target

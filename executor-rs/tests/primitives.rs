@@ -438,25 +438,11 @@ fn home_is_reachable_after_every_primitive() {
     }
 }
 
-/// Recorded in an untangling episode (D1, overhand seed 2000): after a partial dilation the right
-/// arm stood here, its joint 2 at the limit, and home was refused both ways (the joint-space path
-/// swept the fingers through the base, the straight tool path the forearm through the body), so
-/// the arm stayed in the camera's view for the rest of the episode. Home must be found from here.
-#[test]
-fn home_is_found_from_a_recorded_stuck_right_arm() {
-    use executor_rs::limits::LEFT_HOME;
+/// Home from a 14-joint position the arms were left at (grippers open).
+fn assert_home_from(left: [f64; ARM_DOFS], right: [f64; ARM_DOFS]) {
     use executor_rs::measured::MeasuredState;
-    let right = [
-        1.3731697641342977,
-        -2.5045474743400185,
-        -1.6106343155019653,
-        0.4085707849243946,
-        -0.22722791258644756,
-        -1.2495480735634636,
-        1.4411668642431479,
-    ];
     let mut position = [0.0; ROBOT_DOFS];
-    position[..ARM_DOFS].copy_from_slice(&LEFT_HOME);
+    position[..ARM_DOFS].copy_from_slice(&left);
     position[ARM_DOFS..].copy_from_slice(&right);
     let mut supervisor = Supervisor::new(DT);
     supervisor
@@ -477,4 +463,51 @@ fn home_is_found_from_a_recorded_stuck_right_arm() {
         panic!("home rejected: {home:?}");
     };
     assert_eq!(motion.plan.last().position, robot_home().to_vec());
+}
+
+/// Recorded in an untangling episode (D1, overhand seed 2000): after a partial dilation the right
+/// arm stood here, its joint 2 at the limit, and home was refused both ways (the joint-space path
+/// swept the fingers through the base, the straight tool path the forearm through the body), so
+/// the arm stayed in the camera's view for the rest of the episode. Home must be found from here.
+#[test]
+fn home_is_found_from_a_recorded_stuck_right_arm() {
+    assert_home_from(
+        executor_rs::limits::LEFT_HOME,
+        [
+            1.3731697641342977,
+            -2.5045474743400185,
+            -1.6106343155019653,
+            0.4085707849243946,
+            -0.22722791258644756,
+            -1.2495480735634636,
+            1.4411668642431479,
+        ],
+    );
+}
+
+/// Recorded after an endpoint separation (the same seed, a later run): both arms moved, the right
+/// gripper's base next to the robot's base, and even a sampled joint path from there collided
+/// as planned (its first segment stayed in that contact); home lifts the tools first.
+#[test]
+fn home_is_found_after_a_recorded_endpoint_separation() {
+    assert_home_from(
+        [
+            -1.7220888903334257,
+            -2.4180347300151532,
+            1.2998316224749773,
+            0.29495691563567084,
+            0.1460453279699534,
+            -1.3554338990112784,
+            -1.1497155854589007,
+        ],
+        [
+            1.9416878851693244,
+            -0.6652645718972167,
+            -2.57483545191895,
+            0.16050696568158807,
+            3.9316402234865224,
+            0.4429049447816555,
+            -1.94128092043831,
+        ],
+    );
 }
