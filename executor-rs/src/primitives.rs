@@ -473,6 +473,13 @@ impl<'a> Builder<'a> {
         }
     }
 
+    /// A `home` plan from `start` at `speed_scale` of the joint limits.
+    fn home(ctx: &'a PlanContext<'a>, start: [f64; ROBOT_DOFS], speed_scale: f64) -> Self {
+        let mut b = Self::new(ctx, "home", start);
+        b.limits = scaled_robot_limits(speed_scale);
+        b
+    }
+
     fn offset_time(&self) -> f64 {
         self.setpoints.len() as f64 * self.ctx.control_period
     }
@@ -844,8 +851,7 @@ pub fn plan_home(
             .collect()
     };
     // First: straight tool path from here to the home tool poses, then onto the home joints.
-    let mut b = Builder::new(ctx, "home", *start);
-    b.limits = scaled_robot_limits(speed_scale);
+    let mut b = Builder::home(ctx, *start, speed_scale);
     let first = b
         .straight_in_steps(
             "retrace",
@@ -889,8 +895,7 @@ fn home_backwards<'a>(
     speed_scale: f64,
     tools_of: &dyn Fn(&[f64; ROBOT_DOFS]) -> ToolPoses,
 ) -> Result<Builder<'a>, Rejection> {
-    let mut out = Builder::new(ctx, "home", *target);
-    out.limits = scaled_robot_limits(speed_scale);
+    let mut out = Builder::home(ctx, *target, speed_scale);
     out.straight_in_steps("out", &tools_of(start), TRANSIT_STEP, TRANSIT_ANGLE_STEP)?;
     let mut waypoints: Vec<[f64; ROBOT_DOFS]> = out
         .segments
@@ -901,8 +906,7 @@ fn home_backwards<'a>(
         })
         .collect();
     waypoints.pop(); // the last one is replaced by the current joints
-    let mut b = Builder::new(ctx, "home", *start);
-    b.limits = scaled_robot_limits(speed_scale);
+    let mut b = Builder::home(ctx, *start, speed_scale);
     for w in waypoints.iter().rev() {
         b.joints("home", *w, Instant::now())?;
     }
@@ -940,19 +944,14 @@ fn sampled_home<'a>(
     // them straight up first when that is possible (the search then starts clear of the contact
     // the path check would only allow while it separates).
     let base = {
-        let mut lift = Builder::new(ctx, "home", *start);
-        lift.limits = scaled_robot_limits(speed_scale);
+        let mut lift = Builder::home(ctx, *start, speed_scale);
         let above: ToolPoses = tools_of(start)
             .into_iter()
             .map(|(side, pose)| (side, shifted(&pose, up(HOME_SAMPLING_LIFT))))
             .collect();
         match lift.straight("lift", &above) {
             Ok(()) => lift,
-            Err(_) => {
-                let mut b = Builder::new(ctx, "home", *start);
-                b.limits = scaled_robot_limits(speed_scale);
-                b
-            }
+            Err(_) => Builder::home(ctx, *start, speed_scale),
         }
     };
     let start = &base.q.clone();

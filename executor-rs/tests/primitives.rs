@@ -423,19 +423,24 @@ fn home_is_reachable_after_every_primitive() {
                 continue;
             };
             supervisor.finish(1, &motion.plan.last().position);
-            let home = supervisor.handle(&msgs::MotionCommand {
-                header: None,
-                command_id: 2,
-                primitive: Some(Primitive::Home(msgs::Home {
-                    arm: Arm::Both as i32,
-                })),
-            });
-            let Decision::Start { motion, .. } = home else {
-                panic!("kind {kind}: home rejected: {home:?}");
-            };
-            assert_eq!(motion.plan.last().position, robot_home().to_vec());
+            assert_goes_home(&mut supervisor, &format!("kind {kind}"));
         }
     }
+}
+
+/// Home is accepted, and its plan ends exactly at home.
+fn assert_goes_home(supervisor: &mut Supervisor, what: &str) {
+    let home = supervisor.handle(&msgs::MotionCommand {
+        header: None,
+        command_id: 2,
+        primitive: Some(Primitive::Home(msgs::Home {
+            arm: Arm::Both as i32,
+        })),
+    });
+    let Decision::Start { motion, .. } = home else {
+        panic!("{what}: home rejected: {home:?}");
+    };
+    assert_eq!(motion.plan.last().position, robot_home().to_vec());
 }
 
 /// Home from a 14-joint position the arms were left at (grippers open).
@@ -452,17 +457,7 @@ fn assert_home_from(left: [f64; ARM_DOFS], right: [f64; ARM_DOFS]) {
             grippers: [GripperAction::Open, GripperAction::Open],
         })
         .unwrap();
-    let home = supervisor.handle(&msgs::MotionCommand {
-        header: None,
-        command_id: 1,
-        primitive: Some(Primitive::Home(msgs::Home {
-            arm: Arm::Both as i32,
-        })),
-    });
-    let Decision::Start { motion, .. } = home else {
-        panic!("home rejected: {home:?}");
-    };
-    assert_eq!(motion.plan.last().position, robot_home().to_vec());
+    assert_goes_home(&mut supervisor, "recorded");
 }
 
 /// Recorded in an untangling episode (D1, overhand seed 2000): after a partial dilation the right
