@@ -18,9 +18,10 @@ Each iteration captures a frame and perceives it, then takes the first branch th
    reveal move and a fresh perception pass must agree. When they do, stop: untangled.
 
 Choices the appendix leaves open, taken from what the project measured with perfect perception
-(``untangling-feasibility.md``): dilations of 16 cm (12 cm pulls were clean there and 20 cm tore
-the chain before pulls were tension-limited; with the policy's own perception and virtual grippers,
-16 cm undid development overhand knots in 4-7 pulls where 12 cm took 6-9 or more than 12), a fixed
+(``untangling-feasibility.md``): dilations of 12 cm (clean pulls; 20 cm tore the chain; with the
+policy's own perception and virtual grippers 16 cm undid development overhand knots in fewer pulls,
+but over the real stack 16 cm pulls pressed strands into each other by more than the cable's
+radius, 5.3-5.4 mm, in 2 of 9 episodes, the integration test's scene among them: invalid), a fixed
 *working end* (the cable is traced from the same end each time, so the cage stays between that end
 and the pinch and the same tail keeps being drawn out of the knot), re-chosen as the end nearer the
 knot when the knot type changes (two knots in series: the first one is gone), and about 12 actions.
@@ -59,7 +60,7 @@ class UntangleParameters:
     Attributes:
         max_actions: actions (primitives that moved the robot) per episode.
         time_limit: wall-clock seconds per episode (perception, planning and motion).
-        dilation_distance: full cage-pinch dilation (16 cm: see the module docs).
+        dilation_distance: full cage-pinch dilation (12 cm: see the module docs).
         partial_distance: partial dilation after a retrace (the appendix's 5 cm).
         perturb_half_width: half the side of the perturbation's random square (10 x 10 cm).
         exposure_pull: how far an exposure move drags the exit point towards the centre.
@@ -84,7 +85,7 @@ class UntangleParameters:
 
     max_actions: int = 12
     time_limit: float = 900.0
-    dilation_distance: float = 0.16
+    dilation_distance: float = 0.12
     partial_distance: float = 0.05
     perturb_half_width: float = 0.05
     exposure_pull: float = 0.10
