@@ -17,6 +17,9 @@ INTENDED = {
     "multi2": {"0_1"},
     "multi3": {"0_1"},
     "multi4": {"0_1"},
+    "tie_b1": {"0_1"},  # the knot-tying tiers: the cable of interest is still to be knotted
+    "tie_b2": {"0_1"},
+    "tie_b3": {"0_1"},
     "unseen": {"0_1", "3_1", "4_1"},
 }
 CABLES = {"multi2": 2, "multi3": 3, "multi4": 4}

@@ -14,12 +14,15 @@ one), regenerating with the next attempt of the same seed otherwise. Same seed, 
   distractor cables crossing it.
 - ``multi2`` / ``multi3`` / ``multi4``: 2-4 unknotted cables, each with an adapter (plug) on its
   first end, starting from different edges and crossing each other; more cables, more loops.
+- ``tie_b1`` / ``tie_b2`` / ``tie_b3``: the knot-tying tiers (issue 12, Table 8): one loose,
+  gently curved, unknotted cable of interest (always cable 0) with 0, 1 or 2 distractor cables.
 - ``unseen``: one of the single-cable or distractor tiers with colours, thickness, texture
   (bands, speckle) and stiffness outside the training palette.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -28,9 +31,11 @@ import numpy as np
 from services.simulator.world.cable import AdapterParams, CableParams
 from services.simulator.world.layout import (
     CORE,
+    FREE,
     KNOTS,
     SPARE,
     Path2D,
+    Turtle,
     Workspace,
     cable_length,
     knotted_cable,
@@ -194,6 +199,52 @@ def multi3(rng: np.random.Generator) -> SceneDesign:
 @scenario("multi4")
 def multi4(rng: np.random.Generator) -> SceneDesign:
     return _multi(rng, 4, 1)
+
+
+TIE_LENGTH = (0.7, 0.8)  # m: a loop (~0.3 m) and a tuck (~0.2 m) from one end, and a standing part
+
+
+def loose_cable(rng: np.random.Generator, length: float) -> Path2D:
+    """A gently curved cable without loops for the knot-tying tiers: it starts 3-8 cm from one
+    short (y) edge, heads along the workspace's long axis (within 15 degrees) and bends little
+    (curvature up to about 1 /m), so a demonstration's loop and tuck have room beside it and the
+    turtle's steering away from the far edge does not hook its end."""
+    ws = WORKSPACE
+    side = float(rng.choice([-1.0, 1.0]))
+    p0 = np.array(
+        [
+            rng.uniform(ws.x_min + 0.15, ws.x_max - 0.15),
+            (ws.y_max if side < 0 else ws.y_min) + side * rng.uniform(0.03, 0.08),
+        ]
+    )
+    heading = math.atan2(side, 0.0) + float(rng.uniform(-0.25, 0.25))
+    turtle = Turtle(p0, heading, ws, rng, wiggle=float(rng.uniform(0.3, 1.0)))
+    path = Path2D.empty()
+    path.extend(p0[None], FREE)
+    path.extend(turtle.run(length), FREE)
+    return path
+
+
+def _tie(rng: np.random.Generator, distractors: int) -> SceneDesign:
+    colour = _colour(rng)
+    path = loose_cable(rng, float(rng.uniform(*TIE_LENGTH)) + SPARE)
+    main = CableDesign(CableParams(length=cable_length(path), colour=colour), path, "0_1")
+    return SceneDesign([main, *_distractors(rng, distractors, (colour,))])
+
+
+@scenario("tie_b1")
+def tie_b1(rng: np.random.Generator) -> SceneDesign:
+    return _tie(rng, 0)
+
+
+@scenario("tie_b2")
+def tie_b2(rng: np.random.Generator) -> SceneDesign:
+    return _tie(rng, 1)
+
+
+@scenario("tie_b3")
+def tie_b3(rng: np.random.Generator) -> SceneDesign:
+    return _tie(rng, 2)
 
 
 @scenario("unseen")
