@@ -123,7 +123,7 @@ def test_unknown_task_fails_clearly(tmp_path, executor_bin):
     port = launcher.free_port()
     out = _ltodo("episode", "--port", str(port), "--run-dir", str(tmp_path / "run"), "--task", "juggle")
     assert out.returncode == 2
-    assert "unknown task 'juggle'; available: inspect, motion-check, untangle" in out.stderr
+    assert "unknown task 'juggle'; available: demo, inspect, motion-check, untangle" in out.stderr
     assert not launcher.port_open(port)  # refused before any stack was started
 
 

@@ -102,6 +102,20 @@ class Perturbation:
 
 
 @dataclass(frozen=True)
+class PickPlace:
+    """Pinch the cable with ``pick``, lift it, carry it to above ``place`` (x, y, z: the tool
+    centre where it is put down), lower it there and let go (the executor's ``pick_place``: lift
+    and carry 5 cm over the table). The hand keeps the pick's yaw at the place."""
+
+    pick: GraspPose
+    place: tuple[float, float, float]
+    name = "pick_place"
+
+    def __post_init__(self) -> None:
+        _finite("pick-and-place place", self.place)
+
+
+@dataclass(frozen=True)
 class JointMove:
     """A joint-space move of both arms (chain order, radians)."""
 
@@ -118,4 +132,4 @@ class Home:
     name = "home"
 
 
-Action = CagePinchDilation | EndpointSeparation | ExposureMove | Perturbation | JointMove | Home
+Action = CagePinchDilation | EndpointSeparation | ExposureMove | Perturbation | PickPlace | JointMove | Home

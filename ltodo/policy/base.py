@@ -40,13 +40,15 @@ class EpisodeSpec:
     budget (0: the policy's default), a wall-clock limit in seconds (0: the policy's default) and,
     for tasks about one cable (``inspect``), the pixel of its free end ("plug") in the camera's
     image (None: not given), and how long to wait for a lost executor to be back before the
-    episode ends (``executor_wait`` seconds; 0: the policy's default)."""
+    episode ends (``executor_wait`` seconds; 0: the policy's default); for the ``demo`` task, the
+    demonstration to roll out (``demo``; the plug then names the cable of interest's end)."""
 
     seed: int = 0
     max_actions: int = 0
     time_limit: float = 0.0
     plug: tuple[float, float] | None = None
     executor_wait: float = 0.0
+    demo: object | None = None  # task "demo": the ltodo.policy.demo.Demonstration to roll out
 
     def __post_init__(self) -> None:
         if self.plug is not None and not (
@@ -226,6 +228,7 @@ def register(cls: type[Policy]) -> type[Policy]:
 
 def make(task: str) -> Policy:
     """The policy for ``task``; :class:`UnknownTask` names the ones there are."""
+    import ltodo.policy.demo_policy  # noqa: F401  (registers)
     import ltodo.policy.inspect  # noqa: F401  (registers)
     import ltodo.policy.motion_check  # noqa: F401  (registers)
     import ltodo.policy.untangle  # noqa: F401  (registers)

@@ -1,5 +1,5 @@
 """Learning from one demonstration (appendix 7.4, issue 12): the demo file and mapping it onto a new
-configuration. Pure: no transport, no robot; the robot task (``ltodo demo record/run``) is not built.
+configuration. Pure: no transport, no robot; the robot task is :mod:`ltodo.policy.demo_policy`.
 
 **The file** (JSON, :class:`Demonstration`)::
 
@@ -9,14 +9,16 @@ configuration. Pure: no transport, no robot; the robot task (``ltodo demo record
      "mode": "auto",
      "endpoint": null,
      "steps": [{"pick": [500, 300], "place": [520, 340], "mode": "arc_length"},
-               {"pick": [610, 280], "place": [600, 250]}]}
+               {"pick": [610, 280], "place": [600, 250],
+                "trace": [[412.0, 95.5], [416.0, 99.0], ...]}]}
 
 ``start`` is the pixel of the cable of interest's endpoint the trace starts from (it tells that cable
 from the distractors and fixes the direction of arc length). ``mode`` (per demo, and optionally per
 step, as in Figure 9 whose first step is arc-length relative and second crossing relative) is one of
 ``arc_length``, ``crossing_fraction``, ``knot`` or ``auto``; ``endpoint`` (``"start"``, ``"end"`` or
 ``null``) names the endpoint arc length is measured from. ``image.path`` is optional (relative to the
-file); the size is not, since every pixel is checked against it. Unknown keys are errors (a typo
+file); the size is not, since every pixel is checked against it. A step's optional ``trace`` is the
+cable of interest just before that step (see :class:`PickPlace`). Unknown keys are errors (a typo
 must not silently drop a field). Every problem is one :class:`DemoError` naming the JSON path.
 
 **The mapping** (:func:`map_demo`): each pick and place is parameterised on the demo's trace
@@ -82,11 +84,16 @@ class DemoError(ValueError):
 @dataclass(frozen=True)
 class PickPlace:
     """One step: pick the cable at ``pick``, put that grasp down at ``place`` (pixels ``(x, y)``);
-    ``mode`` overrides the demo's mapping mode for this step."""
+    ``mode`` overrides the demo's mapping mode for this step. ``trace``, when recorded, is the
+    cable of interest as it lay just before this step, traced from the endpoint the step is
+    measured from (pixels, in order): what the step's points are parameterised on when a demo of
+    several steps is rolled out with a fresh look before every step (the cable has moved since the
+    demo image)."""
 
     pick: tuple[float, float]
     place: tuple[float, float]
     mode: str | None = None
+    trace: tuple[tuple[float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -133,6 +140,11 @@ class Demonstration:
         for i, step in enumerate(self.steps):
             _check_pixel(step.pick, f"$.steps[{i}].pick", self.image_size)
             _check_pixel(step.place, f"$.steps[{i}].place", self.image_size)
+            if step.trace is not None:
+                if len(step.trace) < 2:
+                    raise DemoError(f"$.steps[{i}].trace", "a trace needs at least 2 points")
+                for k, q in enumerate(step.trace):
+                    _check_pixel(q, f"$.steps[{i}].trace[{k}]", self.image_size)
             if step.mode is not None and step.mode not in MODES:
                 raise DemoError(
                     f"$.steps[{i}].mode", f"unknown mode {step.mode!r}; one of {', '.join(MODES)}"
@@ -148,6 +160,8 @@ class Demonstration:
             row: dict[str, Any] = {"pick": list(s.pick), "place": list(s.place)}
             if s.mode is not None:
                 row["mode"] = s.mode
+            if s.trace is not None:
+                row["trace"] = [[round(x, 2), round(y, 2)] for x, y in s.trace]
             steps.append(row)
         return {
             "version": self.version,
@@ -173,12 +187,20 @@ class Demonstration:
                 raise DemoError("$.steps", f"must be a list of steps, got {type(o['steps']).__name__}")
             steps = []
             for i, row in enumerate(o["steps"]):
-                r = _object(row, f"$.steps[{i}]", required={"pick", "place"}, optional={"mode"})
+                r = _object(row, f"$.steps[{i}]", required={"pick", "place"}, optional={"mode", "trace"})
+                trace = r.get("trace")
+                if trace is not None:
+                    if not isinstance(trace, list):
+                        raise DemoError(
+                            f"$.steps[{i}].trace", f"must be a list of pixels, got {type(trace).__name__}"
+                        )
+                    trace = tuple(_pixel(q, f"$.steps[{i}].trace[{k}]") for k, q in enumerate(trace))
                 steps.append(
                     PickPlace(
                         _pixel(r["pick"], f"$.steps[{i}].pick"),
                         _pixel(r["place"], f"$.steps[{i}].place"),
                         _string_or_none(r.get("mode"), f"$.steps[{i}].mode"),
+                        trace,
                     )
                 )
             return cls(

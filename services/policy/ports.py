@@ -210,6 +210,11 @@ def command_for(action: A.Action) -> motion_pb2.MotionCommand:
         return motion_pb2.MotionCommand(
             perturbation=motion_pb2.Perturbation(grasp=_target(action.grasp), offset=_v3(action.offset))
         )
+    if isinstance(action, A.PickPlace):
+        place = A.GraspPose(action.pick.arm, action.place, action.pick.yaw)
+        return motion_pb2.MotionCommand(
+            pick_place=motion_pb2.PickPlace(pick=_target(action.pick), place=_pose(place))
+        )
     if isinstance(action, A.JointMove):
         return motion_pb2.MotionCommand(
             joint_move=motion_pb2.JointMove(

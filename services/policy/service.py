@@ -17,6 +17,7 @@ starts the episode's file on it.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import threading
 import time
@@ -94,7 +95,7 @@ class PolicyService(Service):
         *EXECUTOR_DECLARATIONS,
         *STEP_DECLARATIONS,
     ]
-    capabilities = ["untangle", "inspect", "motion-check"]
+    capabilities = ["untangle", "inspect", "demo", "motion-check"]
 
     def run(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
@@ -130,12 +131,22 @@ class PolicyService(Service):
             plug = (request.plug_pixel.x, request.plug_pixel.y) if request.HasField("plug_pixel") else None
             tracer = TRACERS.get(request.tracer, self.cfg.tracer)
             try:
+                demo = None
+                if request.demo_json:
+                    from ltodo.policy.demo import Demonstration
+
+                    try:
+                        obj = json.loads(request.demo_json)
+                    except json.JSONDecodeError as exc:
+                        raise ValueError(f"demo_json is not JSON: {exc}") from None
+                    demo = Demonstration.from_dict(obj, "demo_json")  # DemoError is a ValueError
                 spec = EpisodeSpec(
                     seed=request.seed,
                     max_actions=request.max_actions,
                     time_limit=self.cfg.time_limit,
                     plug=plug,
                     executor_wait=self.cfg.executor_wait,
+                    demo=demo,
                 )
             except ValueError as exc:
                 status.outcome = policy_pb2.EPISODE_OUTCOME_FAILED

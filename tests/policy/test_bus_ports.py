@@ -15,6 +15,7 @@ from ltodo.policy.actions import (
     GraspPose,
     Home,
     Perturbation,
+    PickPlace,
 )
 from ltodo.policy.ports import CableTrace, Decision, MotionOutcome
 from ltodo_msgs import camera_pb2, common_pb2, motion_pb2
@@ -51,6 +52,14 @@ def test_every_action_has_its_command():
     assert command_for(EndpointSeparation(a, b)).endpoint_separation.lift == pytest.approx(0.15)
     assert command_for(ExposureMove(b, (0.42, 0.0, 0.01))).exposure_move.place.x == pytest.approx(0.42)
     assert command_for(Home()).home.arm == motion_pb2.ARM_BOTH
+    pp = command_for(PickPlace(b, (0.5, -0.2, 0.009))).pick_place
+    assert pp.pick.arm == motion_pb2.ARM_RIGHT and pp.pick.pose.position.x == pytest.approx(0.4)
+    assert (pp.place.position.x, pp.place.position.y, pp.place.position.z) == pytest.approx(
+        (0.5, -0.2, 0.009)
+    )
+    assert pp.place.orientation == pp.pick.pose.orientation  # the hand keeps its yaw
+    with pytest.raises(ValueError, match="not finite"):
+        PickPlace(b, (0.5, float("inf"), 0.01))
     with pytest.raises(ValueError, match="different arms"):
         CagePinchDilation(a, a, 0.1)
     with pytest.raises(ValueError, match="not finite"):
