@@ -303,6 +303,54 @@ def _wait_for_report(directory: Path, since: float, timeout: float) -> None:
     )
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``ltodo demo record`` (scripted, in-process: scripts/record_demo.py) and ``ltodo demo run``
+    (one roll-out over the stack, scored by the simulator's ground truth)."""
+    if args.demo_command == "record":
+        scripts = Path(__file__).resolve().parents[1] / "scripts"
+        sys.path.insert(0, str(scripts))
+        import record_demo
+
+        argv = ["record", "--scene", args.scenario, "--seed", str(args.seed), "--moves", args.moves]
+        argv += ["--modes", args.modes, "--out", args.out]
+        return record_demo.main(argv)
+
+    from ltodo.policy.demo import DemoError, load_demo
+    from ltodo_msgs import policy_pb2
+    from services.experiment import EpisodeRunner, ExperimentError, describe
+    from services.runtime.bus import BusError
+
+    try:
+        demo = load_demo(args.demo)
+    except DemoError as exc:
+        print(f"ltodo demo run: {exc}", file=sys.stderr)
+        return 2
+
+    def body(bus) -> int:
+        runner = EpisodeRunner(bus)
+        runner.on_decision = lambda d: print(describe(d), flush=True)
+        print(f"demo: {args.demo} ({len(demo.steps)} steps) on {args.scenario} seed {args.seed}", flush=True)
+        try:
+            r, status, _ = runner.run_demo(
+                args.scenario, args.seed, demo.to_json(), args.max_actions, timeout=args.episode_timeout
+            )
+        except (BusError, ExperimentError) as exc:
+            print(f"ltodo demo run: {exc}", file=sys.stderr)
+            return 1
+        outcome = policy_pb2.EpisodeOutcome.Name(status.outcome).removeprefix("EPISODE_OUTCOME_")
+        print(f"policy: {outcome} ({r.stop_reason}) after {r.actions} actions in {r.wall_seconds:.1f} s")
+        if status.error.message:
+            print(f"policy said: {status.error.message}")
+        print(
+            f"ground truth: cable 0 {r.initial_type} -> {r.final_type} "
+            f"(policy saw {r.perceived_type or '-'}); "
+            f"worst joint gap {r.max_joint_gap * 1000:.1f} mm"
+        )
+        return 0 if r.final_type == "3_1" else 1
+
+    return _with_stack(args, "demo", body)
+
+
 def cmd_episode(args: argparse.Namespace) -> int:
     from ltodo.experiments import untangling as U
     from ltodo_msgs import policy_pb2
@@ -500,6 +548,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # Commands with parsers (and -h) of their own: `ltodo --help` lists them with the others, and
 # main() hands them their arguments before this parser sees any. name: (help, module, function).
+#: the overhand-knot recipe (docs/knot-tying-exploration.md), what ``ltodo demo record`` records
+OVERHAND_RECIPE = "a0.01>a0.4+0,0.2;a0.01>a0.6+0,-0.06;v0:0.7>a0+-0.04,0;a0.01>v1:0.5+0,-0.05"
+
 DELEGATED = {
     "sim": ("simulator datasets and pictures: dataset | view | tiers", "services.simulator.cli", "main"),
     "trace": (
@@ -623,6 +674,31 @@ def build_parser() -> argparse.ArgumentParser:
         "and report in DIR, and name them",
     )
     p.set_defaults(func=cmd_episode)
+
+    p = sub.add_parser("demo", help="learning from one demo: record one, or run one on a scene")
+    dsub = p.add_subparsers(dest="demo_command", required=True, metavar="record|run")
+    q = dsub.add_parser(
+        "record", help="scripted: a recipe's roll-out on one scene, in-process, as a demo file"
+    )
+    q.add_argument("--scenario", default="tie_b1")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument(
+        "--moves",
+        default=OVERHAND_RECIPE,
+        help="the recipe, PICK>PLACE;... in the cable's frame (scripts/explore_knot_tying.py; "
+        "default: the overhand knot of docs/knot-tying-exploration.md)",
+    )
+    q.add_argument("--modes", default="arc_length,arc_length,crossing_fraction,crossing_fraction")
+    q.add_argument("--out", default="assets/demos/overhand.json")
+    q.set_defaults(func=cmd_demo)
+    q = dsub.add_parser("run", help="roll a demo file out on a scene over the stack, scored by ground truth")
+    stack_args(q)
+    q.add_argument("demo", help="the demo file (JSON)")
+    q.add_argument("--scenario", default="tie_b1")
+    q.add_argument("--seed", type=int, default=1)
+    q.add_argument("--max-actions", type=int, default=10)
+    q.add_argument("--episode-timeout", type=float, default=1200.0)
+    q.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("health", help="exit 0 when a service answers READY (healthchecks)")
     p.add_argument("service", help="service name, e.g. perception")

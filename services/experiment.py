@@ -240,6 +240,76 @@ class InspectRunner(EpisodeRunner):
         )
         return result, status, decisions
 
+    def run_demo(
+        self, scenario: str, seed: int, demo_json: str, max_actions: int = 10, timeout: float = 1200.0
+    ) -> tuple[DemoResult, policy_pb2.EpisodeStatus, list[policy_pb2.PolicyDecision]]:
+        """Load ``scenario`` / ``seed`` and roll the demonstration (a demo file's text) out on it
+        (task ``demo``), from cable 0's free end (its last centreline point, given as the plug
+        pixel, as a person pointing at the cable of interest would); the ground truth's knot type
+        of cable 0 at the start and the end, and the scene's health, say how it went."""
+        if max_actions < 1:
+            raise ExperimentError(f"an episode needs at least one action, got max_actions={max_actions}")
+        bus = self.bus
+        load_scenario(bus, scenario, seed)
+        start = _truth(bus)
+        plug = start.cables[0].endpoint_b
+        with self._lock:
+            self._decisions = []
+        request = policy_pb2.EpisodeRequest(
+            task="demo",
+            scenario=scenario,
+            seed=seed,
+            max_actions=max_actions,
+            plug_pixel=common_pb2.Vector2(x=plug.x, y=plug.y),
+            demo_json=demo_json,
+        )
+        t0 = time.monotonic()
+        error = ""
+        try:
+            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
+        except BusError as exc:
+            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
+            error = str(exc)
+        wall = time.monotonic() - t0
+        if status.error.code:
+            error = status.error.message
+        end = _truth(bus)
+        with self._lock:
+            decisions = list(self._decisions)
+        details = {kv.key: kv.value for kv in status.details}
+        result = DemoResult(
+            scenario=scenario,
+            seed=seed,
+            initial_type=start.cables[0].knot_type,
+            final_type=end.cables[0].knot_type,
+            perceived_type=details.get("knot_type", ""),
+            actions=int(status.actions),
+            stop_reason=details.get("reason", "error"),
+            max_joint_gap=end.health.max_joint_gap,
+            wall_seconds=wall,
+            sim_seconds=(end.header.stamp_ns - start.header.stamp_ns) / 1e9,
+            error=error,
+        )
+        return result, status, decisions
+
+
+@dataclass
+class DemoResult:
+    """One demo roll-out (:meth:`EpisodeRunner.run_demo`): cable 0's true knot type before and
+    after, what the policy perceived at the end, and how the episode ended."""
+
+    scenario: str
+    seed: int
+    initial_type: str
+    final_type: str
+    perceived_type: str
+    actions: int
+    stop_reason: str
+    max_joint_gap: float
+    wall_seconds: float
+    sim_seconds: float
+    error: str = ""
+
 
 def describe(d: policy_pb2.PolicyDecision) -> str:
     """One line for a decision, as ``ltodo episode`` prints them."""

@@ -203,3 +203,13 @@ def test_an_experiment_prints_its_table_and_writes_unless_told_not_to(monkeypatc
     assert cli._run_experiment(args, refused, lambda s: "table", write) == 1
     out = capsys.readouterr()
     assert out.out == "" and out.err == "ltodo experiment: no such scene\n"
+
+
+def test_demo_run_refuses_a_bad_demo_file_before_any_stack_starts(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_with_stack", lambda *a: pytest.fail("no stack for a bad demo file"))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"version": 1, "image": {"width": 10, "height": 10}, "start": [1, 1], "steps": []}')
+    assert cli.main(["demo", "run", str(bad), "--scenario", "tie_b2", "--seed", "3"]) == 2
+    assert "$.steps: a demonstration needs at least one step" in capsys.readouterr().err
+    args = cli.build_parser().parse_args(["demo", "record"])
+    assert args.moves == cli.OVERHAND_RECIPE and args.scenario == "tie_b1"

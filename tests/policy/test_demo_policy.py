@@ -140,3 +140,19 @@ def test_a_step_trace_is_part_of_the_demo_file(tmp_path):
     bad["steps"][0]["trace"] = "no"
     with pytest.raises(DemoError, match=r"\$\.steps\[0\]\.trace: must be a list of pixels"):
         Demonstration.from_dict(bad)
+
+
+def test_the_shipped_overhand_demo_parses_and_maps_onto_itself():
+    from pathlib import Path
+
+    from ltodo.policy.demo import map_demo
+    from ltodo.policy.demo_policy import context_of
+
+    d = load_demo(Path(__file__).resolve().parents[2] / "assets/demos/overhand.json")
+    assert [s.mode for s in d.steps] == ["arc_length", "arc_length", "crossing_fraction", "crossing_fraction"]
+    assert d.endpoint == "start" and all(s.trace is not None for s in d.steps)
+    for step in d.steps:
+        ctx = context_of(np.asarray(step.trace))
+        one = replace(d, start=step.trace[0], steps=(step,))
+        m = map_demo(one, ctx, ctx, d.image_size).steps[0]
+        assert np.allclose(m.pick, step.pick, atol=0.5) and np.allclose(m.place, step.place, atol=0.5)
