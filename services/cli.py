@@ -317,7 +317,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     from ltodo.policy.demo import DemoError, load_demo
     from ltodo_msgs import policy_pb2
-    from services.experiment import EpisodeRunner, ExperimentError, describe
+    from services.experiment import DemoRunner, ExperimentError, describe
     from services.runtime.bus import BusError
 
     try:
@@ -327,7 +327,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 2
 
     def body(bus) -> int:
-        runner = EpisodeRunner(bus)
+        runner = DemoRunner(bus)
         runner.on_decision = lambda d: print(describe(d), flush=True)
         print(f"demo: {args.demo} ({len(demo.steps)} steps) on {args.scenario} seed {args.seed}", flush=True)
         try:

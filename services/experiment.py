@@ -240,6 +240,10 @@ class InspectRunner(EpisodeRunner):
         )
         return result, status, decisions
 
+
+class DemoRunner(EpisodeRunner):
+    """Roll-outs of a demonstration (task ``demo``), scored by the simulator's ground truth."""
+
     def run_demo(
         self, scenario: str, seed: int, demo_json: str, max_actions: int = 10, timeout: float = 1200.0
     ) -> tuple[DemoResult, policy_pb2.EpisodeStatus, list[policy_pb2.PolicyDecision]]:

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -218,8 +219,9 @@ class Demonstration:
             raise DemoError(exc.where, exc.what, source) from None
 
     def to_json(self) -> str:
-        """The file's text."""
-        return json.dumps(self.to_dict(), indent=2) + "\n"
+        """The file's text (one pixel ``[x, y]`` per line)."""
+        text = json.dumps(self.to_dict(), indent=2)
+        return re.sub(r"\[\s+(-?[0-9.eE+-]+),\s+(-?[0-9.eE+-]+)\s+\]", r"[\1, \2]", text) + "\n"
 
 
 def _is_int(v: object) -> bool:
