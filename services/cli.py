@@ -482,7 +482,7 @@ EXPERIMENTS = (
     (
         "learning from one demonstration",
         "Table 8",
-        "not built yet (ltodo/policy/demo.py maps a demo; no robot task)",
+        "not built yet (`ltodo demo run` rolls out one demonstration; no scored experiment)",
         "-",
     ),
     ("knot detection", "Table 9", "ltodo bench knots", "BENCHMARKS.md"),
