@@ -122,6 +122,22 @@ class Policy(abc.ABC):
         self.ports.log.publish(d)
         return d
 
+    def _begin_episode(self, ports: Ports, spec: EpisodeSpec, max_actions: int, time_limit: float) -> None:
+        """The state every primitive-running policy starts an episode with: its ports, the action
+        budget and time limit (the spec's, else the policy's ``max_actions`` / ``time_limit``),
+        counters, decisions and compute times, and the executor recovery of
+        :meth:`_begin_recovery`."""
+        self.ports = ports
+        self.max_actions = spec.max_actions or max_actions
+        self.time_limit = spec.time_limit or time_limit
+        self.t_start = ports.clock()
+        self.actions = 0
+        self.step = 0
+        self.frame_stamp = 0
+        self.decisions: list[Decision] = []
+        self.compute: list[float] = []
+        self._begin_recovery(spec)
+
     def _begin_recovery(self, spec: EpisodeSpec) -> None:
         """Set the episode's bound on waiting for a lost executor and reset the interruptions
         (called by :meth:`run` of the policies that run primitives)."""

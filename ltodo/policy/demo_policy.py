@@ -39,7 +39,7 @@ from ltodo.policy.base import EpisodeReport, EpisodeSpec, Policy, Ports, registe
 from ltodo.policy.demo import DemoError, Demonstration, MappedStep, map_demo
 from ltodo.policy.demo_params import TraceContext, trace_context
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
-from ltodo.policy.ports import CableTrace, Decision, Frame
+from ltodo.policy.ports import CableTrace, Frame
 from ltodo.topology.trace_crossings import crossings_from_trace
 
 
@@ -95,17 +95,8 @@ class Demo(Policy):
 
     # --- the loop -----------------------------------------------------------------------------
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
-        self.ports = ports
-        self.max_actions = spec.max_actions or self.default_actions
-        self.time_limit = spec.time_limit or self.params.time_limit
-        self.t_start = ports.clock()
-        self.actions = 0
-        self.step = 0
-        self.frame_stamp = 0
-        self.decisions: list[Decision] = []
-        self.compute: list[float] = []
+        self._begin_episode(ports, spec, self.default_actions, self.params.time_limit)
         self.mapped: list[MappedStep] = []
-        self._begin_recovery(spec)
         try:
             demo = self.demo = self._check_demo(spec.demo)
             expected = np.asarray(spec.plug if spec.plug is not None else demo.start, dtype=float)

@@ -40,7 +40,7 @@ from ltodo.perception.adapters import Adapter, AdapterParams, find_adapters
 from ltodo.policy.actions import Perturbation
 from ltodo.policy.base import EpisodeReport, EpisodeSpec, EpisodeStop, Policy, Ports, register
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
-from ltodo.policy.ports import CableTrace, Decision, Frame, Traced
+from ltodo.policy.ports import CableTrace, Frame, Traced
 
 
 @dataclass(frozen=True)
@@ -151,17 +151,8 @@ class Inspect(Policy):
 
     # --- the loop -----------------------------------------------------------------------------
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
-        self.ports = ports
-        self.max_actions = spec.max_actions or self.params.max_actions
-        self.time_limit = spec.time_limit or self.params.time_limit
-        self.t_start = ports.clock()
-        self.actions = 0
-        self.step = 0
-        self.frame_stamp = 0
-        self.decisions: list[Decision] = []
-        self.compute: list[float] = []
+        self._begin_episode(ports, spec, self.params.max_actions, self.params.time_limit)
         self.looks: list[Look] = []
-        self._begin_recovery(spec)
         try:
             if spec.plug is None:
                 self._finish("failed", "bad_request", "inspect needs the plug pixel of the cable of interest")

@@ -50,7 +50,7 @@ from ltodo.policy.actions import (
 )
 from ltodo.policy.base import EpisodeReport, EpisodeSpec, EpisodeStop, Policy, Ports, register
 from ltodo.policy.grasp_planning import GraspGeometry, GraspPlanner, alternatives
-from ltodo.policy.ports import CableTopology, CableTrace, Decision, Frame, MotionOutcome, Traced
+from ltodo.policy.ports import CableTopology, CableTrace, Frame, MotionOutcome, Traced
 
 
 @dataclass(frozen=True)
@@ -129,22 +129,13 @@ class Untangle(Policy):
 
     # --- the loop -----------------------------------------------------------------------------
     def run(self, ports: Ports, spec: EpisodeSpec) -> EpisodeReport:
-        self.ports = ports
+        self._begin_episode(ports, spec, self.params.max_actions, self.params.time_limit)
         self.rng = np.random.default_rng(spec.seed)
-        self.max_actions = spec.max_actions or self.params.max_actions
-        self.time_limit = spec.time_limit or self.params.time_limit
-        self.t_start = ports.clock()
-        self.actions = 0
-        self.step = 0
-        self.decisions: list[Decision] = []
-        self.compute: list[float] = []
         self.working_end: np.ndarray | None = None
         self.last_endpoint: np.ndarray | None = None
         self.knot_type = ""
         self.verifying = False
-        self.frame_stamp = 0
         self.lengths: list[tuple[np.ndarray, float]] = []  # (end pixel, trace length)
-        self._begin_recovery(spec)
         try:
             while True:
                 self._check_limits()
