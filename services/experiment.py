@@ -81,6 +81,29 @@ class EpisodeRunner:
         if self.on_decision is not None:
             self.on_decision(msg)
 
+    def _ask(
+        self, request: policy_pb2.EpisodeRequest, timeout: float
+    ) -> tuple[policy_pb2.EpisodeStatus, str, float, sim_pb2.GroundTruth, list[policy_pb2.PolicyDecision]]:
+        """Ask the policy for the episode of ``request`` and wait for it: its status, the error
+        said ('' when none), wall seconds, the ground truth after it and its decisions."""
+        with self._lock:
+            self._decisions = []
+        t0 = time.monotonic()
+        error = ""
+        try:
+            (status,) = self.bus.query(
+                "ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout
+            )
+        except BusError as exc:
+            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
+            error = str(exc)
+        wall = time.monotonic() - t0
+        if status.error.code:
+            error = status.error.message
+        end = _truth(self.bus)
+        with self._lock:
+            return status, error, wall, end, list(self._decisions)
+
     def run(
         self,
         tier: str,
@@ -96,20 +119,8 @@ class EpisodeRunner:
         bus = self.bus
         load_scenario(bus, scenario, seed)
         start = _truth(bus)
-        with self._lock:
-            self._decisions = []
-        t0 = time.monotonic()
         request = policy_pb2.EpisodeRequest(task=task, scenario=scenario, seed=seed, max_actions=max_actions)
-        error = ""
-        try:
-            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
-        except BusError as exc:
-            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
-            error = str(exc)
-        wall = time.monotonic() - t0
-        if status.error.code:
-            error = status.error.message
-        end = _truth(bus)
+        status, error, wall, end, decisions = self._ask(request, timeout)
         details = {kv.key: kv.value for kv in status.details}
         h = end.health
         result = U.EpisodeResult(
@@ -135,8 +146,7 @@ class EpisodeRunner:
             compute_seconds=[float(x) for x in details.get("compute_seconds", "").split(",") if x],
             error=error,
         )
-        with self._lock:
-            return result, status, list(self._decisions)
+        return result, status, decisions
 
 
 def true_cables(truth: sim_pb2.GroundTruth) -> list[I.TrueCable]:
@@ -183,8 +193,6 @@ class InspectRunner(EpisodeRunner):
         if not start.cables[cable].HasField("adapter_pixel"):
             raise ExperimentError(f"{scenario} seed {seed}: cable {cable} has no adapter to find")
         plug = start.cables[cable].endpoint_b
-        with self._lock:
-            self._decisions = []
         kind = {"learned": trace_pb2.TRACER_KIND_LEARNED, "analytic": trace_pb2.TRACER_KIND_ANALYTIC}[tracer]
         request = policy_pb2.EpisodeRequest(
             task="inspect",
@@ -194,19 +202,7 @@ class InspectRunner(EpisodeRunner):
             plug_pixel=common_pb2.Vector2(x=plug.x, y=plug.y),
             tracer=kind,
         )
-        t0 = time.monotonic()
-        error = ""
-        try:
-            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
-        except BusError as exc:
-            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
-            error = str(exc)
-        wall = time.monotonic() - t0
-        if status.error.code:
-            error = status.error.message
-        end = _truth(bus)
-        with self._lock:
-            decisions = list(self._decisions)
+        status, error, wall, end, decisions = self._ask(request, timeout)
         details = {kv.key: kv.value for kv in status.details}
         final = first = None
         if "path" in details:
@@ -257,8 +253,6 @@ class DemoRunner(EpisodeRunner):
         load_scenario(bus, scenario, seed)
         start = _truth(bus)
         plug = start.cables[0].endpoint_b
-        with self._lock:
-            self._decisions = []
         request = policy_pb2.EpisodeRequest(
             task="demo",
             scenario=scenario,
@@ -267,19 +261,7 @@ class DemoRunner(EpisodeRunner):
             plug_pixel=common_pb2.Vector2(x=plug.x, y=plug.y),
             demo_json=demo_json,
         )
-        t0 = time.monotonic()
-        error = ""
-        try:
-            (status,) = bus.query("ltodo/policy/episode", request, policy_pb2.EpisodeStatus, timeout=timeout)
-        except BusError as exc:
-            status = policy_pb2.EpisodeStatus(outcome=policy_pb2.EPISODE_OUTCOME_FAILED)
-            error = str(exc)
-        wall = time.monotonic() - t0
-        if status.error.code:
-            error = status.error.message
-        end = _truth(bus)
-        with self._lock:
-            decisions = list(self._decisions)
+        status, error, wall, end, decisions = self._ask(request, timeout)
         details = {kv.key: kv.value for kv in status.details}
         result = DemoResult(
             scenario=scenario,
