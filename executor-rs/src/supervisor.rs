@@ -35,7 +35,8 @@
 //!   An accepted `home` is the deliberate recovery action and clears the latch; restarting the
 //!   executor clears it too.
 //! - The commanded state starts at the robot's measured state when the node has one at start
-//!   ([`Supervisor::start_at`], see [`crate::measured`]), else at home. Given the latest measured
+//!   ([`Supervisor::start_at`], see [`crate::measured`]; an arm resting within [`HOME_SNAP`] of
+//!   home starts at home exactly), else at home. Given the latest measured
 //!   position ([`Supervisor::handle_measured`]), a motion whose first setpoint is further than the
 //!   state tolerance from it on any joint is rejected with `STATE_MISMATCH` and changes nothing:
 //!   it was planned from where the robot is not, and streaming it would make the arm jump.
@@ -50,6 +51,12 @@ use crate::msgs::{self, ErrorCode};
 use crate::planner::{self, KinematicState, Plan, PlanRequest};
 use crate::primitives::{self, GripperEvent, PlanContext, PrimitiveRequest};
 use crate::validate::{self, MoveRequest, Rejection, Request};
+
+/// Largest distance, radians on any joint of an arm, between its measured position at start and
+/// home for the arm to start at home exactly ([`Supervisor::start_at`]): the simulator's arms rest
+/// within about 3e-5 rad of a setpoint, a real arm's tracking error is of the same order, and any
+/// pose the policy would plan from differs from home by far more.
+pub const HOME_SNAP: f64 = 1e-3;
 
 /// Opening between the fingers of an open gripper, metres (2 x 25 mm of finger travel).
 pub const GRIPPER_OPEN_WIDTH: f64 = 0.05;
@@ -277,13 +284,30 @@ impl Supervisor {
     /// Starts from the robot's measured state instead of home: the commanded position becomes
     /// the measured one and the grippers what the robot says they hold. Refused while a command
     /// runs (the commanded state is then the stream's).
+    ///
+    /// An arm measured within [`HOME_SNAP`] of home on every joint starts at home exactly: a
+    /// position-controlled arm resting there was commanded home, and what the encoders add is its
+    /// tracking error. Without this, an executor that happened to hear the robot at start planned
+    /// every motion from a pose some 1e-5 rad off home while one that did not planned from home,
+    /// and a lockstep episode's collision checks, and so its outcome, depended on that race.
     pub fn start_at(&mut self, state: &MeasuredState) -> Result<(), String> {
         if let Some(active) = self.active {
             return Err(format!(
                 "command {active} is running; the commanded state is its stream's"
             ));
         }
+        let home = robot_home();
         self.commanded = state.position;
+        for arm in [0, ARM_DOFS] {
+            let joints = arm..arm + ARM_DOFS;
+            let (_, off) = measured::largest_difference(
+                &state.position[joints.clone()],
+                &home[joints.clone()],
+            );
+            if off <= HOME_SNAP {
+                self.commanded[joints.clone()].copy_from_slice(&home[joints]);
+            }
+        }
         self.grippers = state.grippers;
         Ok(())
     }

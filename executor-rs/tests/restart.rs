@@ -175,3 +175,29 @@ fn the_start_is_not_moved_under_a_running_command() {
     assert!(err.contains("command 9 is running"), "{err}");
     assert_eq!(supervisor.commanded(), &robot_home());
 }
+
+#[test]
+fn an_arm_resting_at_home_starts_at_home_exactly() {
+    // The simulator's arms rest some 1e-5 rad off their home setpoint: an executor that heard
+    // them at start must plan from the same home as one that did not, or a lockstep episode
+    // depends on which one started. The arm away from home keeps its measured pose.
+    let mut near = robot_home();
+    for (i, q) in near.iter_mut().enumerate().take(ARM_DOFS) {
+        *q += if i % 2 == 0 { 2.4e-5 } else { -2.3e-5 };
+    }
+    let mut supervisor = Supervisor::new(PERIOD);
+    supervisor.start_at(&measured(near)).unwrap();
+    assert_eq!(supervisor.commanded(), &robot_home());
+
+    let mut mixed = near;
+    mixed[ARM_DOFS + 1] += 0.2;
+    supervisor.start_at(&measured(mixed)).unwrap();
+    assert_eq!(supervisor.commanded()[..ARM_DOFS], robot_home()[..ARM_DOFS]);
+    assert_eq!(supervisor.commanded()[ARM_DOFS..], mixed[ARM_DOFS..]);
+
+    // Just beyond the snap distance the measured pose stands.
+    let mut off = robot_home();
+    off[3] += 1.5 * executor_rs::supervisor::HOME_SNAP;
+    supervisor.start_at(&measured(off)).unwrap();
+    assert_eq!(supervisor.commanded(), &off);
+}
