@@ -295,11 +295,12 @@ class Simulator(Service):
             setpoints_taken=self._taken.get(self._last_command, 0),
         )
 
-    def _advance(self, steps: int) -> None:
-        """Step physics (lock held) and publish the clock and the robot state."""
+    def _advance(self, steps: int, during: str = "") -> None:
+        """Step physics (lock held) and publish the clock and the robot state. ``during``: what
+        moved the world, for the health log (a setpoint of a command, a step request)."""
         t0 = time.perf_counter()
         self.world.step(steps)
-        self.health.stepped(self.world, steps)
+        self.health.stepped(self.world, steps, during)
         wall = time.perf_counter() - t0
         if wall > 0:
             self._rtf = steps / self.cfg.physics_rate / wall
@@ -421,7 +422,7 @@ class Simulator(Service):
                         f"of command {req.after_command_id} in {wait} s",
                     )
             if req.steps:
-                self._advance(req.steps)
+                self._advance(req.steps, f"{req.steps} steps asked after command {self._last_command}")
             return sim_pb2.StepReply(clock=self._clock())
 
     def on_setpoint(self, msg: motion_pb2.JointSetpoint, _key: str) -> None:
@@ -446,7 +447,7 @@ class Simulator(Service):
                 # Counted before the step, so the clock published after it includes this setpoint.
                 self._count_taken(msg.command_id, msg.index)
                 if self.cfg.lockstep:
-                    self._advance(self.substeps)
+                    self._advance(self.substeps, f"setpoint {msg.index} of command {msg.command_id}")
                 else:
                     self.clock_pub.put(self._clock())
 

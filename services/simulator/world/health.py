@@ -51,20 +51,24 @@ class HealthMonitor:
         self.health = Health()
         self._since = 0
 
-    def stepped(self, world, steps: int) -> None:
-        """Call after ``steps`` physics steps; samples once ``every`` steps have gone by."""
+    def stepped(self, world, steps: int, during: str = "") -> None:
+        """Call after ``steps`` physics steps; samples once ``every`` steps have gone by.
+        ``during``: what moved the world (a command and its setpoint), for the log."""
         self._since += steps
         if self._since >= self.every:
             self._since = 0
-            self.sample(world)
+            self.sample(world, during)
 
-    def sample(self, world) -> None:
+    def sample(self, world, during: str = "") -> None:
         h = self.health
         c = world.checks()
         if c.max_penetration > 0.005 >= h.max_penetration or c.max_joint_gap > 0.010 >= h.max_joint_gap:
+            # Said once per episode and check, with what was moving: the first failure is what
+            # a diagnosis needs (the worst value is in the episode's health).
             log.warning(
-                "physics check failed at step %d: joint gap %.1f mm, strand overlap %.1f mm; grasps %s",
-                world.steps, c.max_joint_gap * 1000, c.max_penetration * 1000,
+                "physics check failed at step %d%s: joint gap %.1f mm, strand overlap %.1f mm; grasps %s",
+                world.steps, f" ({during})" if during else "", c.max_joint_gap * 1000,
+                c.max_penetration * 1000,
                 {name: (g.kind, g.cable, g.capsule) for name, g in world.grasps.items()},
             )  # fmt: skip
         h.max_joint_gap = max(h.max_joint_gap, c.max_joint_gap)
