@@ -14,7 +14,10 @@ class _World:
     def __init__(self) -> None:
         self.steps = 0
         self.grasps: dict = {}  # nothing held: no cage to measure, no grasp force
-        self.p = None
+        self.cables: list = []
+        self.robot = None
+        self._pc: dict = {}
+        self.p = SimpleNamespace(getContactPoints=lambda **_: [])
         self.overlap = 0.0
 
     def checks(self):
@@ -32,7 +35,8 @@ def test_the_first_overlap_is_logged_with_the_motion_that_made_it(caplog):
     for k in range(5, 8):
         world.steps += 10
         monitor.stepped(world, 10, f"setpoint {k} of command 7")
-    (record,) = caplog.records  # once, not on every later sample
+    (record, deepest) = caplog.records  # once, not on every later sample
+    assert deepest.getMessage() == "deepest strand overlap: none"  # this fake has no contacts
     assert "at step 60 (setpoint 5 of command 7)" in record.getMessage()
     assert "strand overlap 6.0 mm" in record.getMessage()
     assert monitor.health.max_penetration == 0.006 and monitor.health.samples == 8

@@ -34,6 +34,15 @@ class GraspGeometry:
         direction_span: trace points on each side used for the local cable direction.
         shift_step: trace points between alternative grasp points along the cable.
         shifts: how many alternative points on each side.
+        finger_open: distance from the tool centre to an open finger's inner face along the
+            closing axis (the simulator opens each finger 25 mm, as the YuMi's 50 mm stroke).
+        finger_thickness, finger_width: a finger pad's extent along the closing axis and across
+            it (``assets/yumi/yumi.urdf``: 8 x 12 mm).
+        fingertip_drop: how far the fingertips reach below the tool centre point.
+        finger_clearance: how far a fingertip may sit into what the depth image shows under it
+            before the grasp counts as pressing on another strand (depth and pixel rounding).
+        yaw_tilts: turns off square across the cable tried, in order, when the open fingers
+            would press on another strand (:meth:`GraspPlanner.clear_yaw`).
     """
 
     cable_radius: float = 0.005
@@ -41,6 +50,14 @@ class GraspGeometry:
     direction_span: int = 3
     shift_step: int = 4
     shifts: int = 2
+    finger_open: float = 0.025
+    finger_thickness: float = 0.008
+    finger_width: float = 0.012
+    fingertip_drop: float = 0.0037
+    finger_clearance: float = 0.0015
+    yaw_tilts: tuple[float, ...] = (
+        math.radians(15), math.radians(-15), math.radians(30), math.radians(-30),
+    )  # fmt: skip
 
 
 def side_arm(point: np.ndarray) -> str:
@@ -89,7 +106,59 @@ class GraspPlanner:
         g = self.geometry
         z = max(float(top[2]) - g.cable_radius, g.min_height)
         position = (float(top[0]), float(top[1]), z)
-        return GraspPose(arm or side_arm(top), position, self.yaw_across(path, index))
+        return self.clear_yaw(GraspPose(arm or side_arm(top), position, self.yaw_across(path, index)))
+
+    def clear_yaw(self, g: GraspPose) -> GraspPose:
+        """``g``, or ``g`` turned by up to ``yaw_tilts`` off square across the cable so that its
+        open fingers come down on the table rather than on another strand: the smallest turn that
+        clears them, else the turn that presses least. A parallel gripper still closes on a cable
+        met 30 degrees off square (the cage's window spans 16 / cos 30 = 18 mm of cable width)."""
+        if self.fingers_clear(g):
+            return g
+        best, worst = g, self.finger_obstruction(g)
+        for tilt in self.geometry.yaw_tilts:
+            turned = GraspPose(g.arm, g.position, _wrap(g.yaw + tilt))
+            pressed = self.finger_obstruction(turned)
+            if pressed <= self.geometry.finger_clearance:
+                return turned
+            if pressed < worst - 1e-4:
+                best, worst = turned, pressed
+        return best
+
+    def finger_obstruction(self, g: GraspPose) -> float:
+        """How far (m) the open fingertips of grasp ``g`` would reach into what lies under the
+        finger pads at the bottom of the descent, from the depth image (negative: clearance).
+
+        A grasp is planned for the cable under the tool centre, but the open fingers come down
+        25-33 mm to either side of it; in a knot another strand often lies there, and a finger
+        driven onto it presses it into the strand below (seen in the simulator as strands
+        overlapping by more than a radius during the descent, an invalid episode). Sampled on a
+        3 x 3 grid per pad, each lifted with the nearest depth of a 3 x 3 pixel patch."""
+        geo = self.geometry
+        c = np.array([math.cos(g.yaw), math.sin(g.yaw)])  # closing axis
+        a = np.array([-c[1], c[0]])  # along the cable
+        t = geo.finger_open + np.linspace(0.0, geo.finger_thickness, 3)
+        w = np.linspace(-geo.finger_width / 2, geo.finger_width / 2, 3)
+        centre = np.asarray(g.position[:2], dtype=float)
+        xy = np.array(
+            [centre + s * ti * c + wi * a for s in (-1.0, 1.0) for ti in t for wi in w], dtype=float
+        )
+        pixels = self.camera.project(np.column_stack([xy, np.zeros(len(xy))]))
+        inside = (
+            (pixels[:, 0] >= 0) & (pixels[:, 0] < self.camera.width)
+            & (pixels[:, 1] >= 0) & (pixels[:, 1] < self.camera.height)
+        )  # fmt: skip
+        if not inside.any():
+            return -math.inf
+        tops, valid = self.camera.lift(pixels[inside], self.depth, window=3)
+        if not valid.any():
+            return -math.inf
+        tip = float(g.position[2]) - geo.fingertip_drop
+        return float(tops[valid, 2].max()) - tip
+
+    def fingers_clear(self, g: GraspPose) -> bool:
+        """Whether ``g``'s open fingers come down on the table, not on another strand."""
+        return self.finger_obstruction(g) <= self.geometry.finger_clearance
 
     def indices_near(self, path: np.ndarray, index: int) -> list[int]:
         """``index`` and the alternative points on either side of it along the trace, nearest first."""

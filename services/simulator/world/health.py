@@ -71,11 +71,42 @@ class HealthMonitor:
                 c.max_penetration * 1000,
                 {name: (g.kind, g.cable, g.capsule) for name, g in world.grasps.items()},
             )  # fmt: skip
+            if c.max_penetration > 0.005:
+                log.warning("deepest strand overlap: %s", deepest_overlap(world))
         h.max_joint_gap = max(h.max_joint_gap, c.max_joint_gap)
         h.max_penetration = max(h.max_penetration, c.max_penetration)
         h.max_cage_offset = max(h.max_cage_offset, cage_offset(world))
         h.max_grasp_force = max(h.max_grasp_force, grasp_force(world))
         h.samples += 1
+
+
+def deepest_overlap(world) -> str:
+    """The deepest contact between two cable capsules now, and what of the robot or the table
+    touches either of them: whether a finger pressed the strands together or they met alone."""
+    p = world.p
+    where = {b: (ci, k) for ci, cable in enumerate(world.cables) for k, b in enumerate(cable.bodies)}
+    worst = None
+    for cp in p.getContactPoints(**world._pc):
+        if cp[1] in where and cp[2] in where and (worst is None or cp[8] < worst[8]):
+            worst = cp
+    if worst is None:
+        return "none"
+    a, b = worst[1], worst[2]
+    touching = set()
+    for body in (a, b):
+        for cp in p.getContactPoints(bodyA=body, **world._pc):
+            other = cp[2]
+            if world.robot is not None and other == world.robot.body:
+                touching.add(world.robot.link_names.get(cp[4], str(cp[4])))
+            elif other == getattr(world, "table", None):
+                touching.add("table")
+            elif other not in where:
+                touching.add(f"body {other}")
+    (ca, ka), (cb, kb) = where[a], where[b]
+    return (
+        f"cable {ca} capsule {ka} / cable {cb} capsule {kb}, {-worst[8] * 1000:.1f} mm at "
+        f"z {worst[5][2] * 1000:.1f} mm; touching them: {', '.join(sorted(touching)) or 'nothing else'}"
+    )
 
 
 def cage_offset(world, held=None) -> float:
