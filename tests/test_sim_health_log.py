@@ -25,16 +25,18 @@ class _World:
 
 
 def test_the_first_overlap_is_logged_with_the_motion_that_made_it(caplog):
-    world, monitor = _World(), HealthMonitor(every=10)
+    moving = {"setpoint": 0}
+    world = _World()
+    monitor = HealthMonitor(every=10, during=lambda: f"setpoint {moving['setpoint']} of command 7")
     caplog.set_level(logging.WARNING, logger="services.simulator.world.health")
     for k in range(5):
-        world.steps += 10
-        monitor.stepped(world, 10, f"setpoint {k} of command 7")
+        world.steps, moving["setpoint"] = world.steps + 10, k
+        monitor.stepped(world, 10)
     assert not caplog.records
     world.overlap = 0.006
     for k in range(5, 8):
-        world.steps += 10
-        monitor.stepped(world, 10, f"setpoint {k} of command 7")
+        world.steps, moving["setpoint"] = world.steps + 10, k
+        monitor.stepped(world, 10)
     (record, deepest) = caplog.records  # once, not on every later sample
     assert deepest.getMessage() == "deepest strand overlap: none"  # this fake has no contacts
     assert "at step 60 (setpoint 5 of command 7)" in record.getMessage()

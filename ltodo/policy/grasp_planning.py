@@ -113,9 +113,9 @@ class GraspPlanner:
         open fingers come down on the table rather than on another strand: the smallest turn that
         clears them, else the turn that presses least. A parallel gripper still closes on a cable
         met 30 degrees off square (the cage's window spans 16 / cos 30 = 18 mm of cable width)."""
-        if self.fingers_clear(g):
-            return g
         best, worst = g, self.finger_obstruction(g)
+        if worst <= self.geometry.finger_clearance:
+            return g
         for tilt in self.geometry.yaw_tilts:
             turned = GraspPose(g.arm, g.position, _wrap(g.yaw + tilt))
             pressed = self.finger_obstruction(turned)

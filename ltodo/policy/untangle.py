@@ -543,11 +543,12 @@ class Untangle(Policy):
         is at least ``min_grasp_separation`` from the cage's (two grippers side by side need about
         that much room); None when the trace ends first."""
         step = 1 if pi >= ci else -1
-        cage = np.array(planner.pose(path, ci).position[:2])
+        # positions only: planner.point, not pose (no grasp yaw, no finger clearance to work out)
+        cage = planner.point(path[ci])[0][:2]
         j = pi
         while 0 <= j < len(path):
             if (
-                float(np.linalg.norm(np.array(planner.pose(path, j).position[:2]) - cage))
+                float(np.linalg.norm(planner.point(path[j])[0][:2] - cage))
                 >= self.params.min_grasp_separation
             ):
                 return j

@@ -185,7 +185,8 @@ class Simulator(Service):
         self._taken: OrderedDict[int, int] = OrderedDict()  # command id -> setpoints taken
         self._last_command = 0
         self._setpoint_taken = threading.Condition(self.lock)
-        self.health = HealthMonitor()
+        self._asked_steps = 0  # steps of the step request being run (0: setpoints move the world)
+        self.health = HealthMonitor(during=self._what_moved)
 
     # --- setup ----------------------------------------------------------------------------------
     def run(self, ctx: ServiceContext) -> None:
@@ -295,12 +296,19 @@ class Simulator(Service):
             setpoints_taken=self._taken.get(self._last_command, 0),
         )
 
-    def _advance(self, steps: int, during: str = "") -> None:
-        """Step physics (lock held) and publish the clock and the robot state. ``during``: what
-        moved the world, for the health log (a setpoint of a command, a step request)."""
+    def _what_moved(self) -> str:
+        """What is stepping physics now (lock held), for the health log: derived from the counts
+        only when a check fails, so the 250 Hz setpoint path formats nothing."""
+        c = self._last_command
+        if self._asked_steps:
+            return f"{self._asked_steps} steps asked after command {c}"
+        return f"setpoint {self._taken.get(c, 0) - 1} of command {c}"
+
+    def _advance(self, steps: int) -> None:
+        """Step physics (lock held) and publish the clock and the robot state."""
         t0 = time.perf_counter()
         self.world.step(steps)
-        self.health.stepped(self.world, steps, during)
+        self.health.stepped(self.world, steps)
         wall = time.perf_counter() - t0
         if wall > 0:
             self._rtf = steps / self.cfg.physics_rate / wall
@@ -422,7 +430,11 @@ class Simulator(Service):
                         f"of command {req.after_command_id} in {wait} s",
                     )
             if req.steps:
-                self._advance(req.steps, f"{req.steps} steps asked after command {self._last_command}")
+                self._asked_steps = req.steps
+                try:
+                    self._advance(req.steps)
+                finally:
+                    self._asked_steps = 0
             return sim_pb2.StepReply(clock=self._clock())
 
     def on_setpoint(self, msg: motion_pb2.JointSetpoint, _key: str) -> None:
@@ -447,7 +459,7 @@ class Simulator(Service):
                 # Counted before the step, so the clock published after it includes this setpoint.
                 self._count_taken(msg.command_id, msg.index)
                 if self.cfg.lockstep:
-                    self._advance(self.substeps, f"setpoint {msg.index} of command {msg.command_id}")
+                    self._advance(self.substeps)
                 else:
                     self.clock_pub.put(self._clock())
 

@@ -9,6 +9,7 @@ scenario was loaded; :func:`placement` says where the cables are now (off the ta
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,10 +41,13 @@ class Health:
 class HealthMonitor:
     """Samples a world's checks; reset on every scenario load."""
 
-    def __init__(self, every: int = 10) -> None:
+    def __init__(self, every: int = 10, during: Callable[[], str] | None = None) -> None:
+        """``during`` says what moves the world (a command and its setpoint), for the log of a
+        failed check; asked only then."""
         if every < 1:
             raise ValueError(f"sample every >= 1 step, got {every}")
         self.every = every
+        self.during = during
         self.health = Health()
         self._since = 0
 
@@ -51,20 +55,20 @@ class HealthMonitor:
         self.health = Health()
         self._since = 0
 
-    def stepped(self, world, steps: int, during: str = "") -> None:
-        """Call after ``steps`` physics steps; samples once ``every`` steps have gone by.
-        ``during``: what moved the world (a command and its setpoint), for the log."""
+    def stepped(self, world, steps: int) -> None:
+        """Call after ``steps`` physics steps; samples once ``every`` steps have gone by."""
         self._since += steps
         if self._since >= self.every:
             self._since = 0
-            self.sample(world, during)
+            self.sample(world)
 
-    def sample(self, world, during: str = "") -> None:
+    def sample(self, world) -> None:
         h = self.health
         c = world.checks()
         if c.max_penetration > 0.005 >= h.max_penetration or c.max_joint_gap > 0.010 >= h.max_joint_gap:
             # Said once per episode and check, with what was moving: the first failure is what
             # a diagnosis needs (the worst value is in the episode's health).
+            during = self.during() if self.during is not None else ""
             log.warning(
                 "physics check failed at step %d%s: joint gap %.1f mm, strand overlap %.1f mm; grasps %s",
                 world.steps, f" ({during})" if during else "", c.max_joint_gap * 1000,
